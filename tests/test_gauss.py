@@ -1,0 +1,221 @@
+"""Linking number and writhe against known invariants and reference values."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra.numpy import arrays
+
+from tamarl_jax import topology as T
+from tests.curves import coiled_arm, crossing_arm, hanging_arm, hopf, refine, ring, torus_link, whitehead
+
+f32 = lambda x: jnp.asarray(x, jnp.float32)
+SETTINGS = settings(max_examples=25, deadline=None, derandomize=True, database=None)
+
+
+def random_curve(seed, n=7, scale=1.0):
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(size=(n, 3)) * scale, axis=0)
+
+
+def rotation(seed):
+    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+@pytest.mark.parametrize("n", [8, 64])
+def test_hopf_link_is_plus_one_even_coarse(n):
+    a, b = hopf(n)
+    assert abs(float(T.linking_number(f32(a), f32(b), closed=True)) - 1.0) < 1e-5
+    b_rev = b[::-1]
+    assert abs(float(T.linking_number(f32(a), f32(b_rev), closed=True)) + 1.0) < 1e-5
+
+
+def test_unlinked_rings_give_zero():
+    a = ring(16)
+    b = ring(16, center=(3.0, 0.0, 0.0), plane="xz")
+    assert abs(float(T.linking_number(f32(a), f32(b), closed=True))) < 1e-6
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_torus_links_t2_2k(k):
+    a, b = torus_link(k)
+    assert abs(abs(float(T.linking_number(f32(a), f32(b), closed=True))) - k) < 1e-4
+
+
+def test_whitehead_link_zero():
+    a, b = whitehead()
+    assert abs(float(T.linking_number(f32(a), f32(b), closed=True))) < 1e-5
+
+
+def test_planar_curves_have_zero_writhe():
+    """A planar spiral (also tilted out of the xy-plane) and a self-crossing planar random walk
+    (exactly in z = 0, where crossing segments are coplanar) have writhe 0."""
+    t = np.linspace(0.0, 6 * np.pi, 40)
+    spiral = np.stack([(1 + t) * np.cos(t), (1 + t) * np.sin(t), np.zeros_like(t)], -1)
+    walk = np.concatenate([np.random.default_rng(3).normal(size=(12, 2)), np.zeros((12, 1))], -1)
+    for c in (spiral, spiral @ rotation(4).T, walk):
+        assert abs(float(T.writhe(f32(c)))) < 1e-6
+        assert abs(float(T.writhe(f32(c), method="midpoint"))) < 1e-6
+    ellipse = ring(24) * np.array([2.0, 0.5, 0.0])
+    for c in (walk, ellipse @ rotation(5).T):
+        assert abs(float(T.writhe(f32(c), closed=True))) < 1e-6
+
+
+def test_writhe_of_closed_ring_and_straight_line_is_zero():
+    assert abs(float(T.writhe(f32(ring(32)), closed=True))) < 1e-6
+    assert abs(float(T.writhe(f32(hanging_arm((0.0, 0.0)))))) < 1e-6
+
+
+def test_helix_writhe_sign_and_reference_value():
+    """An open right-handed helix has positive writhe; checked against a float64 fine midpoint
+    sum of the same curve refined 64 times (an independent quadrature of eq. 7)."""
+    t = np.linspace(0, 4 * np.pi, 41)
+    helix = np.stack([np.cos(t), np.sin(t), 0.3 * t], -1)
+    with jax.enable_x64(True):
+        fine = float(T.writhe(jnp.asarray(refine(helix, 64)), method="midpoint"))
+    exact = float(T.writhe(f32(helix)))
+    assert exact > 0.1
+    assert abs(exact - fine) < 2e-3
+
+
+curve_strategy = st.integers(0, 10_000)
+
+
+@SETTINGS
+@given(seed=curve_strategy, shift=arrays(np.float64, 3, elements=st.floats(-5, 5)), scale=st.floats(0.1, 10))
+def test_invariance_under_rigid_motion_and_scaling(seed, shift, scale):
+    a, b = random_curve(seed), random_curve(seed + 1) + 0.5
+    rot = rotation(seed + 2)
+    lk = float(T.linking_number(f32(a), f32(b)))
+    wr = float(T.writhe(f32(a)))
+    move = lambda c: scale * (c @ rot.T) + shift
+    assert abs(float(T.linking_number(f32(move(a)), f32(move(b)))) - lk) < 2e-5
+    assert abs(float(T.writhe(f32(move(a)))) - wr) < 2e-5
+
+
+@SETTINGS
+@given(seed=curve_strategy)
+def test_symmetry_reversal_and_mirror(seed):
+    a, b = random_curve(seed), random_curve(seed + 7) + 0.3
+    lk = float(T.linking_number(f32(a), f32(b)))
+    wr = float(T.writhe(f32(a)))
+    mirror = np.array([1.0, 1.0, -1.0])
+    assert abs(float(T.linking_number(f32(b), f32(a))) - lk) < 1e-5
+    assert abs(float(T.linking_number(f32(a[::-1]), f32(b))) + lk) < 1e-5
+    assert abs(float(T.writhe(f32(a[::-1]))) - wr) < 1e-5
+    assert abs(float(T.linking_number(f32(a * mirror), f32(b * mirror))) + lk) < 1e-5
+    assert abs(float(T.writhe(f32(a * mirror))) + wr) < 1e-5
+
+
+@SETTINGS
+@given(seed=curve_strategy)
+def test_two_straight_segments_never_reach_half(seed):
+    """The parallelogram of two segments subtends less than 2 pi: |Lk| < 1/2 for any two
+    straight arms, which is why 0.5 separates crossing from wrapping."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.normal(size=(2, 3)), rng.normal(size=(2, 3))
+    lk = float(T.linking_number(f32(a), f32(b)))
+    assert abs(lk) < 0.5
+
+
+def test_midpoint_converges_to_exact():
+    a, b = random_curve(11, n=6), random_curve(12, n=6) + 0.4
+    with jax.enable_x64(True):
+        exact = float(T.linking_number(jnp.asarray(a), jnp.asarray(b)))
+        exact_wr = float(T.writhe(jnp.asarray(a)))
+        errs, errs_wr = [], []
+        for k in (1, 4, 16, 64):
+            ra, rb = jnp.asarray(refine(a, k)), jnp.asarray(refine(b, k))
+            assert abs(float(T.linking_number(ra, rb)) - exact) < 1e-10
+            errs.append(abs(float(T.linking_number(ra, rb, method="midpoint")) - exact))
+            errs_wr.append(abs(float(T.writhe(ra, method="midpoint")) - exact_wr))
+    assert errs[-1] < 1e-3 and errs_wr[-1] < 1e-3
+    assert errs[-1] < errs[1] and errs_wr[-1] < errs_wr[1]
+
+
+def _cases():
+    a, b = hopf(8)
+    yield a, b, True
+    a, b = torus_link(2)
+    yield a, b, True
+    a, b = whitehead()
+    yield a, b, True
+    yield hanging_arm((0.0, 0.0), n=41), coiled_arm(), False
+    yield hanging_arm((0.0, 0.0)), crossing_arm(offset=0.01), False
+    yield random_curve(5), random_curve(6) + 0.2, False
+
+
+def test_float32_exact_agrees_with_float64():
+    for a, b, closed in _cases():
+        lk32 = float(T.linking_number(f32(a), f32(b), closed=closed))
+        wr32 = float(T.writhe(f32(b), closed=closed))
+        with jax.enable_x64(True):
+            lk64 = float(T.linking_number(jnp.asarray(a), jnp.asarray(b), closed=closed))
+            wr64 = float(T.writhe(jnp.asarray(b), closed=closed))
+        assert abs(lk32 - lk64) < 1e-4
+        assert abs(wr32 - wr64) < 1e-4
+
+
+def test_matrix_functions_match_pairwise_calls_and_vmap():
+    rng = np.random.default_rng(0)
+    arms = f32(np.cumsum(rng.normal(size=(4, 9, 3)) * 0.3, axis=1) + rng.normal(size=(4, 1, 3)))
+    lk, wr = T.linking_and_writhe(arms)
+    np.testing.assert_allclose(np.diag(np.asarray(lk)), 0.0)
+    np.testing.assert_allclose(np.asarray(lk), np.asarray(lk).T)
+    for j in range(4):
+        assert abs(float(wr[j]) - float(T.writhe(arms[j]))) < 1e-6
+        for k in range(4):
+            if j != k:
+                assert abs(float(lk[j, k]) - float(T.linking_number(arms[j], arms[k]))) < 1e-6
+    np.testing.assert_allclose(np.asarray(T.linking_matrix(arms)), np.asarray(lk), atol=1e-7)
+    np.testing.assert_allclose(np.asarray(T.writhes(arms)), np.asarray(wr), atol=1e-7)
+    batch = jnp.stack([arms, arms[::-1]])
+    lk_b, wr_b = jax.jit(jax.vmap(T.linking_and_writhe))(batch)
+    np.testing.assert_allclose(np.asarray(lk_b[0]), np.asarray(lk), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(wr_b[1]), np.asarray(wr[::-1]), atol=1e-6)
+
+
+def test_gradients_finite_at_contact_and_coincidence():
+    arm = hanging_arm((0.0, 0.0), n=9)
+    touching = hanging_arm((0.0, 0.0), n=9)[::-1] + np.array([0.0, 0.0, 0.0])
+    crossing = np.stack([np.linspace(-0.2, 0.2, 9), np.zeros(9), np.full(9, -0.25)], -1)
+    doubled = arm.copy()
+    doubled[3] = doubled[4]
+    for other in (touching, crossing, doubled, arm):
+        arms = f32(np.stack([arm, other]))
+        for method in ("exact", "midpoint"):
+            g = jax.grad(lambda x: jnp.sum(T.linking_matrix(x, method=method)) + jnp.sum(T.writhes(x, method=method)))(arms)
+            assert np.all(np.isfinite(np.asarray(g)))
+    near = f32(np.stack([arm, crossing + np.array([0.0, 1e-4, 0.0])]))
+    g = jax.grad(lambda x: T.linking_matrix(x)[0, 1])(near)
+    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.max(jnp.abs(g))) > 0
+
+
+def test_coiled_arm_is_entangled_crossing_arm_is_not():
+    straight = hanging_arm((0.0, 0.0), n=41)
+    coil = float(T.linking_number(f32(straight), f32(coiled_arm(turns=1.0))))
+    twice = float(T.linking_number(f32(straight), f32(coiled_arm(turns=2.0))))
+    assert 0.9 < abs(coil) < 1.1 and 1.9 < abs(twice) < 2.1
+    for offset in (0.005, 0.02, 0.1):
+        for sweep in (0.1, 0.3, 1.0):
+            lk = float(T.linking_number(f32(hanging_arm((0.0, 0.0))), f32(crossing_arm(offset=offset, sweep=sweep))))
+            assert abs(lk) < 0.5
+    cfg = T.TopoConfig()
+    arms = f32(np.stack([straight, coiled_arm(), hanging_arm((0.3, 0.0), n=41)]))
+    lk = T.linking_matrix(arms)
+    pairs = np.asarray(T.entangled_pairs(lk, cfg))
+    assert pairs[0, 1] and pairs[1, 0] and not pairs[0, 2] and not pairs[1, 2]
+
+
+def test_bad_inputs_raise_clear_errors():
+    with pytest.raises(ValueError, match="method"):
+        T.linking_number(f32(np.zeros((3, 3))), f32(np.ones((3, 3))), method="simpson")
+    with pytest.raises(ValueError, match=r"\(M, 3\)"):
+        T.writhe(f32(np.zeros((4, 2))))
+    with pytest.raises(ValueError, match="at least 2 nodes"):
+        T.writhe(f32(np.zeros((1, 3))))
+    with pytest.raises(ValueError, match="arms"):
+        T.linking_matrix(f32(np.zeros((3, 4, 2))))
