@@ -13,9 +13,8 @@ double integral splits into a sum over segment pairs. Two evaluations are provid
   solid angle is evaluated with the Van Oosterom-Strackee formula
   ``Omega = 2 atan2(v1.(v2 x v3), |v1||v2||v3| + (v1.v2)|v3| + (v1.v3)|v2| + (v2.v3)|v1|)``,
   the two-atan2 form that stays accurate in float32 (Arai 2013), unlike the four-arcsin form.
-  The computation is laid out on the node-pair grid D[a, b] = x_j[a] - x_k[b], so norms and dot
-  products are shared by the four cells around each grid point, and the triple product of a
-  cell is the midpoint-form numerator. A pair of coplanar segments (zero triple product) has an
+  The triple product of a cell, v1 . (v2 x v3) = -(p_a - q_b) . (e_a x e_b), is the
+  midpoint-form numerator. A pair of coplanar segments (zero triple product) has an
   identically vanishing integrand and contributes exactly 0, also when the segments cross.
 - ``method="midpoint"``: the paper's eq. 6, one sample per segment pair at the segment midpoints,
   ``(dr_a x dr_b) . (m_a - m_b) / (|m_a - m_b|^3 + eps)``. It converges to the exact value as
@@ -63,14 +62,6 @@ def _tiny(dtype) -> float:
     return float(np.finfo(dtype).tiny) * 1e4
 
 
-def safe_norm(v: jax.Array, axis: int = -1) -> jax.Array:
-    """Euclidean norm along ``axis`` whose gradient is finite (zero) at v = 0."""
-    sq = jnp.sum(v * v, axis=axis)
-    tiny = _tiny(v.dtype)
-    ok = sq > tiny
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
-
-
 def safe_atan2(y: jax.Array, x: jax.Array) -> jax.Array:
     """atan2(y, x) in radians with value 0 and finite gradient at y = x = 0."""
     tiny = _tiny(jnp.result_type(x))
@@ -82,43 +73,64 @@ def _close(curve: jax.Array) -> jax.Array:
     return jnp.concatenate([curve, curve[..., :1, :]], axis=-2)
 
 
+def _components(x: jax.Array, axis: str) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Split (..., S, 3) into three (..., S, 1) ('a') or (..., 1, S) ('b') component arrays."""
+    return tuple(x[..., :, None, i] if axis == "a" else x[..., None, :, i] for i in range(3))
+
+
+def _sub(u, v):
+    return tuple(a - b for a, b in zip(u, v))
+
+
+def _dot(u, v):
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def _cross(u, v):
+    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+
+
+def _norm(u):
+    """Euclidean norm of a component tuple whose gradient is finite (zero) at u = 0."""
+    sq = _dot(u, u)
+    tiny = _tiny(sq.dtype)
+    ok = sq > tiny
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+
+
 def _exact_cells(p: jax.Array, q: jax.Array) -> jax.Array:
     """Gauss integral over every segment pair of polylines p (..., M, 3) and q (..., K, 3).
 
     Returns (..., M-1, K-1): entry [a, b] is the integral over segment a of p and segment b of q
     of (r_p - r_q) . (dr_p x dr_q) / |r_p - r_q|^3, i.e. 4 pi times that pair's share of Lk. It
-    equals minus the solid angle (steradians) of the parallelogram p[a..a+1] - q[b..b+1].
+    equals minus the solid angle (steradians) of the parallelogram with corners
+    v1 = p_a - q_b, v2 = p_{a+1} - q_b, v3 = p_{a+1} - q_{b+1}, v4 = p_a - q_{b+1}, split into
+    the triangles (v1, v2, v3) and (v1, v3, v4). Written component-wise and elementwise over the
+    (a, b) grid so that XLA fuses the whole evaluation and its reduction into one kernel.
     """
-    d = p[..., :, None, :] - q[..., None, :, :]
-    n = safe_norm(d)
-    dot = lambda u, v: jnp.sum(u * v, axis=-1)
-    h = dot(d[..., :-1, :, :], d[..., 1:, :, :])
-    v = dot(d[..., :, :-1, :], d[..., :, 1:, :])
-    g = dot(d[..., :-1, :-1, :], d[..., 1:, 1:, :])
-    ea = p[..., 1:, :] - p[..., :-1, :]
-    eb = q[..., 1:, :] - q[..., :-1, :]
-    cross = jnp.cross(ea[..., :, None, :], eb[..., None, :, :])
-    triple = -dot(d[..., :-1, :-1, :], cross)
-    n1, n2 = n[..., :-1, :-1], n[..., 1:, :-1]
-    n3, n4 = n[..., 1:, 1:], n[..., :-1, 1:]
-    v12, v13, v14 = h[..., :, :-1], g, v[..., :-1, :]
-    v23, v34 = v[..., 1:, :], h[..., :, 1:]
-    den1 = n1 * n2 * n3 + v12 * n3 + v13 * n2 + v23 * n1
-    den2 = n1 * n3 * n4 + v13 * n4 + v14 * n3 + v34 * n1
+    pa0, pa1 = _components(p[..., :-1, :], "a"), _components(p[..., 1:, :], "a")
+    qb0, qb1 = _components(q[..., :-1, :], "b"), _components(q[..., 1:, :], "b")
+    v1, v2, v3, v4 = _sub(pa0, qb0), _sub(pa1, qb0), _sub(pa1, qb1), _sub(pa0, qb1)
+    ea, eb = _sub(pa1, pa0), _sub(qb1, qb0)
+    cross = _cross(ea, eb)
+    triple = -_dot(v1, cross)
+    n1, n2, n3, n4 = _norm(v1), _norm(v2), _norm(v3), _norm(v4)
+    v13 = _dot(v1, v3)
+    den1 = n1 * n2 * n3 + _dot(v1, v2) * n3 + v13 * n2 + _dot(v2, v3) * n1
+    den2 = n1 * n3 * n4 + v13 * n4 + _dot(v1, v4) * n3 + _dot(v3, v4) * n1
     omega = 2.0 * (safe_atan2(triple, den1) + safe_atan2(triple, den2))
     return jnp.where(triple == 0.0, 0.0, -omega)
 
 
 def _midpoint_cells(p: jax.Array, q: jax.Array, eps: float) -> jax.Array:
     """Paper eq. 6 per segment pair: (e_a x e_b) . (m_a - m_b) / (|m_a - m_b|^3 + eps)."""
-    ea = p[..., 1:, :] - p[..., :-1, :]
-    eb = q[..., 1:, :] - q[..., :-1, :]
-    ma = 0.5 * (p[..., 1:, :] + p[..., :-1, :])
-    mb = 0.5 * (q[..., 1:, :] + q[..., :-1, :])
-    r = ma[..., :, None, :] - mb[..., None, :, :]
-    num = jnp.sum(jnp.cross(ea[..., :, None, :], eb[..., None, :, :]) * r, axis=-1)
-    dist = safe_norm(r)
-    return num / (dist**3 + eps)
+    pa0, pa1 = _components(p[..., :-1, :], "a"), _components(p[..., 1:, :], "a")
+    qb0, qb1 = _components(q[..., :-1, :], "b"), _components(q[..., 1:, :], "b")
+    ea, eb = _sub(pa1, pa0), _sub(qb1, qb0)
+    r = tuple(0.5 * (a0 + a1 - b0 - b1) for a0, a1, b0, b1 in zip(pa0, pa1, qb0, qb1))
+    cross = _cross(ea, eb)
+    dist = _norm(r)
+    return _dot(cross, r) / (dist**3 + eps)
 
 
 def _cells(p, q, method: str, eps: float):
