@@ -1,0 +1,3 @@
+"""Multi-arm maintenance environment: task chains, scheduling and allocation (``tasks``)."""
+
+from tamarl_jax.envs import tasks
