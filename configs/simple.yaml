@@ -1,0 +1,11 @@
+# Simple scenario (paper Section 5.1): 4 arms, 4 targets (Tasks 1-4), low obstacle density.
+env:
+  name: simple
+  n_arms: 4
+  n_targets: 4
+  mount_spacing: 0.2
+  target_tolerance: 0.05
+  target_depth: [0.30, 0.45]
+  target_reach: 0.15
+  obstacles: {count: 3, radius_min: 0.03, radius_max: 0.05, clearance: 0.03}
+  schedule: {control_steps: 4, time_window: 80, latency: 1}

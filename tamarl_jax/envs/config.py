@@ -1,0 +1,244 @@
+"""Scenario configuration of the multi-arm maintenance environment, loaded from YAML and validated.
+
+A config is a tree of frozen dataclasses (hashable, so it is static under jit). Every field is
+checked at load; an error names the dotted field path and the allowed range or choices. Unknown
+keys are errors too (a typo must not silently fall back to a default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any, Optional
+
+import yaml
+
+CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "configs")
+
+
+class ConfigError(ValueError):
+    """A config field is missing, unknown, of the wrong type or out of range."""
+
+
+def _fail(path: str, allowed: str, value: Any) -> None:
+    raise ConfigError(f"config field '{path}' must be {allowed}, got {value!r}")
+
+
+def _num(path, v, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and int(v) != v):
+        _fail(path, "an integer" if integer else "a number", v)
+    ok = (v > lo if lo_open else v >= lo) and v <= hi and math.isfinite(v)
+    if not ok:
+        _fail(path, f"in {'(' if lo_open else '['}{lo}, {hi}]", v)
+    return int(v) if integer else float(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObstacleConfig:
+    """Spherical obstacles: ``count`` spheres with radius in [radius_min, radius_max] m, kept at
+    least ``clearance`` m (plus the arm radius) from every mount, target and other obstacle."""
+
+    count: int = 4
+    radius_min: float = 0.03
+    radius_max: float = 0.06
+    clearance: float = 0.03
+
+
+@dataclasses.dataclass(frozen=True)
+class ScheduleConfig:
+    """Time scales: ``control_steps`` control steps per schedule time step, ``time_window``
+    schedule steps per episode, ``latency`` schedule steps between consecutive processes."""
+
+    control_steps: int = 4
+    time_window: int = 80
+    latency: int = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the arm reward (eq. 26) and the scheduler reward (eq. 25); see envs/rewards.py."""
+
+    local: float = 1.0
+    precision: float = 0.5
+    safety: float = 0.5
+    collab: float = 0.2
+    topo_local: float = 0.5
+    task: float = 1.0
+    throughput: float = 0.1
+    topo: float = 0.5
+    balance: float = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class TopologyConfig:
+    """Topology in the loop: risk-score parameters (topology.TopoConfig), braid buffer capacity,
+    and whether the observation carries S_topo (``aware``) and the reward the topological
+    penalties (``reward``)."""
+
+    c1: float = 10.0
+    lk_entangled: float = 0.5
+    tp_warning: float = 0.3
+    braid_capacity: int = 64
+    aware: bool = True
+    reward: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """One scenario. Arms hang from mounts on the top face (z = 0) of the workspace box; targets
+    are points the arms' tips must hold within ``target_tolerance`` m while a process runs.
+    ``concurrency`` caps the number of busy arms by eq. 27 (with ``topology.aware``).
+    ``physics`` holds physics.RodParams overrides as sorted (field, value) pairs."""
+
+    name: str = "simple"
+    n_arms: int = 4
+    n_targets: int = 4
+    mount_spacing: float = 0.2
+    target_tolerance: float = 0.05
+    target_depth: tuple = (0.30, 0.45)
+    target_reach: float = 0.15
+    obs_nodes: int = 5
+    obs_obstacles: int = 2
+    concurrency: bool = False
+    physics: tuple = ()
+    obstacles: ObstacleConfig = ObstacleConfig()
+    schedule: ScheduleConfig = ScheduleConfig()
+    reward: RewardConfig = RewardConfig()
+    topology: TopologyConfig = TopologyConfig()
+
+    def physics_overrides(self) -> dict:
+        return dict(self.physics)
+
+
+_SECTIONS = {"obstacles": ObstacleConfig, "schedule": ScheduleConfig, "reward": RewardConfig, "topology": TopologyConfig}
+
+
+def _check_keys(path: str, data: dict, cls) -> None:
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            raise ConfigError(f"unknown config field '{path}{k}'; allowed: {sorted(names)}")
+
+
+def _section(name: str, data: dict, cls):
+    if not isinstance(data, dict):
+        _fail(name, "a mapping", data)
+    _check_keys(name + ".", data, cls)
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        v, path = data[f.name], f"{name}.{f.name}"
+        default = f.default
+        if isinstance(default, bool):
+            if not isinstance(v, bool):
+                _fail(path, "true or false", v)
+            out[f.name] = v
+        elif isinstance(default, int):
+            out[f.name] = _num(path, v, 0, 10**6, integer=True)
+        else:
+            out[f.name] = _num(path, v, 0.0, 1e6)
+    return cls(**out)
+
+
+def validate(cfg: EnvConfig) -> EnvConfig:
+    """Check cross-field constraints; returns cfg or raises ConfigError naming the field."""
+    from tamarl_jax.envs.tasks import MAX_TASKS
+
+    _num("n_arms", cfg.n_arms, 1, 64, integer=True)
+    _num("n_targets", cfg.n_targets, 1, MAX_TASKS, integer=True)
+    _num("mount_spacing", cfg.mount_spacing, 0.0, 10.0, lo_open=True)
+    _num("target_tolerance", cfg.target_tolerance, 0.0, 1.0, lo_open=True)
+    if len(cfg.target_depth) != 2 or not 0 < cfg.target_depth[0] <= cfg.target_depth[1]:
+        _fail("target_depth", "[d_min, d_max] with 0 < d_min <= d_max (m below the top face)", cfg.target_depth)
+    _num("target_reach", cfg.target_reach, 0.0, 10.0)
+    _num("obs_nodes", cfg.obs_nodes, 2, 1024, integer=True)
+    _num("obs_obstacles", cfg.obs_obstacles, 0, 64, integer=True)
+    o = cfg.obstacles
+    _num("obstacles.count", o.count, 0, 256, integer=True)
+    _num("obstacles.radius_min", o.radius_min, 0.0, 10.0, lo_open=True)
+    _num("obstacles.radius_max", o.radius_max, o.radius_min, 10.0)
+    if cfg.obs_obstacles > o.count and o.count > 0:
+        _fail("obs_obstacles", f"<= obstacles.count = {o.count}", cfg.obs_obstacles)
+    s = cfg.schedule
+    _num("schedule.control_steps", s.control_steps, 1, 10**4, integer=True)
+    _num("schedule.time_window", s.time_window, 1, 10**5, integer=True)
+    _num("schedule.latency", s.latency, 0, 10**4, integer=True)
+    t = cfg.topology
+    _num("topology.c1", t.c1, 0.0, 1e6, lo_open=True)
+    _num("topology.lk_entangled", t.lk_entangled, 0.0, 10.0, lo_open=True)
+    _num("topology.tp_warning", t.tp_warning, 0.0, 1e6, lo_open=True)
+    _num("topology.braid_capacity", t.braid_capacity, 1, 4096, integer=True)
+    try:
+        rod_params(cfg)
+    except ValueError as e:
+        raise ConfigError(f"config field 'physics': {e}") from None
+    return cfg
+
+
+def rod_params(cfg: EnvConfig):
+    """The physics.RodParams of the scenario (n_arms from the config, overrides from 'physics')."""
+    from tamarl_jax.physics import RodParams
+
+    return RodParams(n_arms=cfg.n_arms, **cfg.physics_overrides())
+
+
+def from_dict(data: dict, **overrides) -> EnvConfig:
+    """EnvConfig from a mapping (as read from YAML) with keyword overrides applied on top;
+    nested overrides use the section name, e.g. ``schedule={'time_window': 40}``."""
+    data = dict(data or {})
+    for k, v in overrides.items():
+        if k in _SECTIONS and isinstance(v, dict):
+            data[k] = {**(data.get(k) or {}), **v}
+        elif k == "physics" and isinstance(v, dict):
+            data[k] = {**(data.get(k) or {}), **v}
+        else:
+            data[k] = v
+    _check_keys("", data, EnvConfig)
+    kw = {}
+    for name, cls in _SECTIONS.items():
+        if name in data:
+            kw[name] = _section(name, data.pop(name), cls)
+    if "physics" in data:
+        phys = data.pop("physics")
+        if not isinstance(phys, dict):
+            _fail("physics", "a mapping of physics.RodParams fields", phys)
+        kw["physics"] = tuple(sorted(phys.items()))
+    if "target_depth" in data:
+        td = data.pop("target_depth")
+        if not isinstance(td, (list, tuple)) or len(td) != 2:
+            _fail("target_depth", "a pair [d_min, d_max]", td)
+        kw["target_depth"] = (_num("target_depth[0]", td[0], 0, 10), _num("target_depth[1]", td[1], 0, 10))
+    for f in dataclasses.fields(EnvConfig):
+        if f.name in data:
+            v = data.pop(f.name)
+            if f.name == "name":
+                if not isinstance(v, str) or not v:
+                    _fail("name", "a non-empty string", v)
+                kw[f.name] = v
+            elif isinstance(f.default, bool):
+                if not isinstance(v, bool):
+                    _fail(f.name, "true or false", v)
+                kw[f.name] = v
+            elif isinstance(f.default, int):
+                kw[f.name] = _num(f.name, v, 0, 10**6, integer=True)
+            else:
+                kw[f.name] = _num(f.name, v, 0.0, 1e6)
+    return validate(EnvConfig(**kw))
+
+
+def load(name_or_path: str, **overrides) -> EnvConfig:
+    """Config by scenario name (``configs/<name>.yaml``) or path to a YAML file."""
+    path = name_or_path
+    if not os.path.exists(path):
+        path = os.path.join(CONFIG_DIR, f"{name_or_path}.yaml")
+    if not os.path.exists(path):
+        known = sorted(f[:-5] for f in os.listdir(CONFIG_DIR) if f.endswith(".yaml")) if os.path.isdir(CONFIG_DIR) else []
+        raise ConfigError(f"no scenario config '{name_or_path}'; known scenarios: {known}")
+    with open(path) as f:
+        data = yaml.safe_load(f) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    env = data.pop("env", data)
+    return from_dict(env, **overrides)
