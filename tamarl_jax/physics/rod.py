@@ -1,0 +1,177 @@
+"""Discrete Cosserat rod mechanics (the discretisation of Gazzola et al. 2018 / PyElastica):
+strains, internal forces and torques, and energies. Arrays carry any leading batch axes; nodes are
+axis -2 of (..., M, 3), elements axis -3 of directors (..., E, 3, 3)."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from flax import struct
+
+from tamarl_jax.physics.params import RodParams
+
+_ALPHA_C = 27.0 / 28.0  # Timoshenko shear correction used by PyElastica's straight_rod
+
+
+@struct.dataclass
+class Material:
+    """Per-element constants: node ``mass`` (M,) [kg], element mass second moment ``J`` (3,)
+    [kg m^2], shear/stretch stiffness ``S`` (3,) [N], bend/twist stiffness ``B`` (3,) [N m^2]."""
+
+    mass: jnp.ndarray
+    J: jnp.ndarray
+    S: jnp.ndarray
+    B: jnp.ndarray
+
+
+def material(p: RodParams, dtype=jnp.float32) -> Material:
+    """Material constants of one arm at the nominal rest length (mass is conserved under extension)."""
+    h = p.length / p.n_elems
+    m_elem = p.density * p.area * h
+    mass = jnp.full((p.n_nodes,), m_elem, dtype).at[0].set(0.5 * m_elem).at[-1].set(0.5 * m_elem)
+    I = p.second_moment
+    J = p.rot_inertia_scale * p.density * h * jnp.array([I, I, 2 * I], dtype)
+    S = jnp.array([_ALPHA_C * p.G * p.area, _ALPHA_C * p.G * p.area, p.youngs_modulus * p.area], dtype)
+    B = jnp.array([p.youngs_modulus * I, p.youngs_modulus * I, p.G * 2 * I], dtype)
+    return Material(mass=mass, J=J, S=S, B=B)
+
+
+def _norm(a, axis=-1, keepdims=False):
+    return jnp.sqrt(jnp.sum(a * a, axis=axis, keepdims=keepdims) + 1e-30)
+
+
+def diff_pad(a):
+    """Two-point difference with zero ghosts: (..., n, 3) -> (..., n+1, 3), out[k] = a[k] - a[k-1]."""
+    z = jnp.zeros_like(a[..., :1, :])
+    return jnp.concatenate([a, z], axis=-2) - jnp.concatenate([z, a], axis=-2)
+
+
+def _next_minus(a):
+    """(..., E, 3) Voronoi values -> (..., E, 3) element values a[k+1] - a[k], a[E] = 0."""
+    z = jnp.zeros_like(a[..., :1, :])
+    return jnp.concatenate([a[..., 1:, :], z], axis=-2) - a
+
+
+def _next_mean(a):
+    """(..., E, 3) Voronoi values -> (..., E, 3) element values (a[k+1] + a[k]) / 2, a[E] = 0."""
+    z = jnp.zeros_like(a[..., :1, :])
+    return 0.5 * (jnp.concatenate([a[..., 1:, :], z], axis=-2) + a)
+
+
+def matvec(Q, a):
+    return jnp.einsum("...ij,...j->...i", Q, a)
+
+
+def rmatvec(Q, a):
+    return jnp.einsum("...ji,...j->...i", Q, a)
+
+
+def rotation_log(Q):
+    """Rotation vector (..., E-1, 3) taking director frame k to k+1 in PyElastica's convention
+    (Q_{k+1} = exp(-[u]x) Q_k); angle from atan2, accurate in float32 for small angles."""
+    R = jnp.einsum("...kij,...klj->...kil", Q[..., 1:, :, :], Q[..., :-1, :, :])
+    s = 0.5 * jnp.stack(
+        [R[..., 1, 2] - R[..., 2, 1], R[..., 2, 0] - R[..., 0, 2], R[..., 0, 1] - R[..., 1, 0]], axis=-1
+    )
+    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    sn = _norm(s)
+    theta = jnp.arctan2(sn, c)
+    return s * (theta / sn)[..., None]
+
+
+def rotation_exp(u):
+    """Rotation matrices exp(-[u]x) (..., 3, 3) for rotation vectors u (..., 3) (Rodrigues)."""
+    th2 = jnp.sum(u * u, axis=-1)
+    th = jnp.sqrt(th2 + 1e-30)
+    small = th2 < 1e-8
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / jnp.where(small, 1.0, th2))
+    z = jnp.zeros_like(u[..., 0])
+    K = jnp.stack(
+        [
+            jnp.stack([z, -u[..., 2], u[..., 1]], -1),
+            jnp.stack([u[..., 2], z, -u[..., 0]], -1),
+            jnp.stack([-u[..., 1], u[..., 0], z], -1),
+        ],
+        -2,
+    )
+    eye = jnp.eye(3, dtype=u.dtype)
+    return eye - a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def orthonormalize(Q):
+    """Gram-Schmidt re-orthonormalisation of director rows (d3 kept, d1 made orthogonal)."""
+    d3 = Q[..., 2, :] / _norm(Q[..., 2, :], keepdims=True)
+    d1 = Q[..., 0, :] - jnp.sum(Q[..., 0, :] * d3, -1, keepdims=True) * d3
+    d1 = d1 / _norm(d1, keepdims=True)
+    d2 = jnp.cross(d3, d1)
+    return jnp.stack([d1, d2, d3], axis=-2)
+
+
+@struct.dataclass
+class Strains:
+    """Tangent edge vectors t (..., E, 3) [m], lengths l (..., E), dilatation e = l / l_hat,
+    Voronoi dilatation eps (..., E), shear/stretch strain sigma (..., E, 3) (material frame),
+    curvature/twist kappa (..., E, 3) [1/m] (material frame); Voronoi point 0 is the base point
+    between the clamp frame and element 0."""
+
+    t: jnp.ndarray
+    l: jnp.ndarray
+    e: jnp.ndarray
+    eps: jnp.ndarray
+    sigma: jnp.ndarray
+    kappa: jnp.ndarray
+    Qt: jnp.ndarray
+
+
+def strains(x, Q, Q_base, l_hat, lv_hat) -> Strains:
+    """Strains of the rod configuration (x, Q) clamped to the frame Q_base (..., 3, 3) (rows d1, d2,
+    d3) at node 0, relative to rest lengths l_hat (..., E) and lv_hat (..., E)."""
+    t = x[..., 1:, :] - x[..., :-1, :]
+    l = _norm(t)
+    tu = t / l[..., None]
+    e = l / l_hat
+    lv = jnp.concatenate([0.5 * l[..., :1], 0.5 * (l[..., 1:] + l[..., :-1])], -1)
+    eps = lv / lv_hat
+    Qt = matvec(Q, tu)
+    sigma = e[..., None] * Qt - jnp.array([0.0, 0.0, 1.0], x.dtype)
+    Qe = jnp.concatenate([Q_base[..., None, :, :], Q], axis=-3)
+    kappa = rotation_log(Qe) / lv_hat[..., None]
+    return Strains(t=t, l=l, e=e, eps=eps, sigma=sigma, kappa=kappa, Qt=Qt)
+
+
+def internal_loads(st: Strains, Q, v, omega, l_hat, lv_hat, kappa_hat, mat: Material):
+    """Internal nodal forces (..., M, 3) [N, world frame] and element torques (..., E, 3) [N m,
+    material frame], including the Lagrangian-transport and unsteady-dilatation terms, exactly as in
+    PyElastica's CosseratRod, except at the clamp: the clamp frame acts on element 0 through the
+    base Voronoi point (length l_hat_0 / 2), so element 0 rotates freely and bending starts at
+    node 0 (PyElastica instead holds element 0's frame fixed, which stiffens a cantilever by
+    O(h / L))."""
+    n = mat.S * st.sigma
+    F = diff_pad(rmatvec(Q, n) / st.e[..., None])
+    m = mat.B * (st.kappa - kappa_hat)
+    inv_eps3 = (1.0 / st.eps**3)[..., None]
+    tau = _next_minus(m * inv_eps3) + _next_mean(jnp.cross(st.kappa, m) * lv_hat[..., None] * inv_eps3)
+    tau = tau + jnp.cross(st.Qt, n) * l_hat[..., None]
+    e_rate = jnp.sum(st.t * (v[..., 1:, :] - v[..., :-1, :]), -1) / (st.l * l_hat)
+    Jw_e = mat.J * omega / st.e[..., None]
+    tau = tau + jnp.cross(Jw_e, omega) + Jw_e * (e_rate / st.e)[..., None]
+    return F, tau
+
+
+def elastic_energy(st: Strains, l_hat, lv_hat, kappa_hat, mat: Material):
+    """Shear/stretch + bend/twist energy [J] summed over the last axes: 1/2 sum l_hat (sigma^T S
+    sigma) + 1/2 sum lv_hat (kappa - kappa_hat)^T B (kappa - kappa_hat)."""
+    es = 0.5 * jnp.sum(l_hat * jnp.sum(mat.S * st.sigma**2, -1), -1)
+    dk = st.kappa - kappa_hat
+    eb = 0.5 * jnp.sum(lv_hat * jnp.sum(mat.B * dk**2, -1), -1)
+    return es + eb
+
+
+def kinetic_energy(v, omega, mat: Material):
+    """Translational + rotational kinetic energy [J] summed over the last axes."""
+    return 0.5 * jnp.sum(mat.mass * jnp.sum(v * v, -1), -1) + 0.5 * jnp.sum(jnp.sum(mat.J * omega**2, -1), -1)
+
+
+def gravity_energy(x, mat: Material, g: float):
+    """Gravitational potential energy [J] (z up) summed over the last axes."""
+    return g * jnp.sum(mat.mass * x[..., 2], -1)
