@@ -98,9 +98,8 @@ def arm_arm_forces(p: RodParams, x, v, cand, ok):
     so no scatter is needed; a pair found by both segments yields equal and opposite forces."""
     N, M, E = p.n_arms, p.n_nodes, p.n_elems
     x0, x1, v0, v1 = x[:, :-1], x[:, 1:], v[:, :-1], v[:, 1:]
-    fx0, fx1 = x0.reshape(N * E, 3), x1.reshape(N * E, 3)
-    fv0, fv1 = v0.reshape(N * E, 3), v1.reshape(N * E, 3)
-    q0, q1, w0, w1 = fx0[cand], fx1[cand], fv0[cand], fv1[cand]
+    packed = jnp.concatenate([x0, x1, v0, v1], -1).reshape(N * E, 12)[cand]
+    q0, q1, w0, w1 = packed[..., 0:3], packed[..., 3:6], packed[..., 6:9], packed[..., 9:12]
     p0, p1 = x0[:, :, None, :], x1[:, :, None, :]
     s, t = segment_closest(p0, p1, q0, q1)
     ca = p0 + s[..., None] * (p1 - p0)
@@ -116,21 +115,39 @@ def arm_arm_forces(p: RodParams, x, v, cand, ok):
     return _to_nodes(F0, F1), min_gap, jnp.max(_norm(F))
 
 
-def obstacle_forces(p: RodParams, x, v, obst):
-    """Nodal forces (N, M, 3) [N] from the active spheres on the arms' segments (capsules of radius
-    ``p.radius``), the minimum surface gap [m] (inf if none active) and largest force [N]."""
+def obstacle_broadphase(p: RodParams, x, obst):
+    """Per segment, the ``p.obstacle_candidates`` nearest active spheres for the control step
+    starting at ``x``: ``idx`` (N, E, Ko) int32, ``ok`` (N, E, Ko) bool (bounding-sphere gap below
+    the margin) and ``overflow`` (int32) sphere-segment pairs within the margin left out."""
+    L = obst.radius.shape[0]
+    Ko = min(p.obstacle_candidates, L)
+    c = 0.5 * (x[:, 1:] + x[:, :-1])
+    hl = 0.5 * _norm(x[:, 1:] - x[:, :-1])
+    gap = _norm(c[:, :, None, :] - obst.center) - hl[..., None] - p.radius - obst.radius
+    gap = jnp.where(obst.active, gap, jnp.inf)
+    margin = 2.0 * p.v_max * p.control_dt + 0.25 * p.radius
+    neg, idx = jax.lax.top_k(-gap, Ko)
+    ok = -neg < margin
+    overflow = jnp.sum(jnp.maximum(jnp.sum(gap < margin, -1) - Ko, 0)).astype(jnp.int32)
+    return idx.astype(jnp.int32), ok, overflow
+
+
+def obstacle_forces(p: RodParams, x, v, obst, idx, ok):
+    """Nodal forces (N, M, 3) [N] from the candidate spheres ``idx`` / ``ok`` (from
+    :func:`obstacle_broadphase`) on the arms' segments (capsules of radius ``p.radius``), the
+    minimum surface gap [m] over candidates (inf if none) and the largest force [N]."""
     x0, x1, v0, v1 = x[:, :-1, None, :], x[:, 1:, None, :], v[:, :-1, None, :], v[:, 1:, None, :]
     d = x1 - x0
-    c = obst.center
+    c = obst.center[idx]
     t = jnp.clip(jnp.sum((c - x0) * d, -1) / jnp.maximum(jnp.sum(d * d, -1), 1e-30), 0.0, 1.0)
     cp = x0 + t[..., None] * d
     dvec = cp - c
-    gap = _norm(dvec) - p.radius - obst.radius
+    gap = _norm(dvec) - p.radius - obst.radius[idx]
     vel = v0 + t[..., None] * (v1 - v0)
-    F = _normal_and_friction(p, dvec, gap, vel) * obst.active[:, None]
+    F = _normal_and_friction(p, dvec, gap, vel) * ok[..., None]
     F0 = jnp.sum((1.0 - t)[..., None] * F, -2)
     F1 = jnp.sum(t[..., None] * F, -2)
-    min_gap = jnp.min(jnp.where(obst.active, gap, jnp.inf))
+    min_gap = jnp.min(jnp.where(ok, gap, jnp.inf))
     return _to_nodes(F0, F1), min_gap, jnp.max(_norm(F))
 
 

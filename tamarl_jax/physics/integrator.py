@@ -1,5 +1,6 @@
 """Time integration: PyElastica's position-Verlet scheme for the Cosserat rod, ``n_substeps``
-substeps per control step, clamped bases, analytic exponential damping, node speed limit (C2)."""
+substeps per control step, clamped bases, analytic exponential damping, node speed limit (C2);
+contact forces evaluated every ``n_contact_interval`` substeps and held in between (multi-rate)."""
 
 from __future__ import annotations
 
@@ -33,35 +34,31 @@ def limit_speed(v, v_max):
     return v * scale[..., None], speed, over
 
 
-def _forces(p, mat, x, Q, v, omega, rest, base, obst, ws, cand, ok, use_contact):
-    l_hat, lv_hat, kappa_hat = rest_geometry(p, rest)
-    st = rod.strains(x, Q, jnp.swapaxes(base.rotation, -1, -2), l_hat, lv_hat)
-    F, tau = rod.internal_loads(st, Q, v, omega, l_hat, lv_hat, kappa_hat, mat)
-    F = F.at[..., 2].add(-p.gravity * mat.mass)
-    big = jnp.asarray(np.inf, x.dtype)
-    stats = dict(min_arm_gap=big, min_obstacle_gap=big, max_contact_force=jnp.zeros((), x.dtype))
-    if use_contact:
-        if p.n_arms > 1:
-            Fa, gap_a, fa = contact.arm_arm_forces(p, x, v, cand, ok)
-            F = F + Fa
-            stats["min_arm_gap"] = gap_a
-            stats["max_contact_force"] = jnp.maximum(stats["max_contact_force"], fa)
-        Fo, gap_o, fo = contact.obstacle_forces(p, x, v, obst)
-        F = F + Fo + contact.wall_forces(p, x, v, ws)
-        stats["min_obstacle_gap"] = gap_o
-        stats["max_contact_force"] = jnp.maximum(stats["max_contact_force"], fo)
-    return F, tau, st, stats
+def _contact(p, x, v, obst, ws, cand, ok, ocand, ook):
+    F = contact.wall_forces(p, x, v, ws)
+    Fo, gap_o, fo = contact.obstacle_forces(p, x, v, obst, ocand, ook)
+    F = F + Fo
+    stats = dict(min_arm_gap=jnp.asarray(np.inf, x.dtype), min_obstacle_gap=gap_o, max_contact_force=fo)
+    if p.n_arms > 1:
+        Fa, gap_a, fa = contact.arm_arm_forces(p, x, v, cand, ok)
+        F = F + Fa
+        stats["min_arm_gap"] = gap_a
+        stats["max_contact_force"] = jnp.maximum(fo, fa)
+    return F, stats
 
 
-def substep(p: RodParams, mat: rod.Material, carry, command, base, obst, ws, cand, ok, use_contact=True):
-    """One position-Verlet substep of length p.dt: half drift, kick with internal, gravity, contact
-    and wall loads, analytic damping, speed limit, half drift. ``carry`` = (x, v, Q, omega, rest,
-    acc) with ``acc`` the dict of substep metric accumulators."""
+def substep(p: RodParams, mat: rod.Material, carry, command, base, F_ext):
+    """One position-Verlet substep of length p.dt: half drift, kick with internal and gravity loads
+    plus the held external (contact) force ``F_ext`` (N, M, 3), analytic damping, speed limit, half
+    drift. ``carry`` = (x, v, Q, omega, rest, acc) with ``acc`` the dict of C2 accumulators."""
     x, v, Q, omega, rest, acc = carry
     dt = p.dt
     x, Q = _kinematic(x, Q, v, omega, base, 0.5 * dt)
     rest = lag(p, rest, command, dt)
-    F, tau, st, stats = _forces(p, mat, x, Q, v, omega, rest, base, obst, ws, cand, ok, use_contact)
+    l_hat, lv_hat, kappa_hat = rest_geometry(p, rest)
+    st = rod.strains(x, Q, jnp.swapaxes(base.rotation, -1, -2), l_hat, lv_hat)
+    F, tau = rod.internal_loads(st, Q, v, omega, l_hat, lv_hat, kappa_hat, mat)
+    F = (F + F_ext).at[..., 2].add(-p.gravity * mat.mass)
     v = v + dt * F / mat.mass[:, None]
     omega = omega + dt * tau * st.e[..., None] / mat.J
     v = v * float(np.exp(-p.damping * dt))
@@ -69,15 +66,10 @@ def substep(p: RodParams, mat: rod.Material, carry, command, base, obst, ws, can
     v = v.at[:, 0].set(0.0)
     v, speed, over = limit_speed(v, p.v_max)
     x, Q = _kinematic(x, Q, v, omega, base, 0.5 * dt)
-    acc = dict(
-        max_speed=jnp.maximum(acc["max_speed"], jnp.max(speed)),
-        limited_count=acc["limited_count"] + jnp.sum(over).astype(jnp.int32),
-        limited_amount=acc["limited_amount"] + jnp.sum(jnp.where(over, speed - p.v_max, 0.0)),
-        min_arm_gap=jnp.minimum(acc["min_arm_gap"], stats["min_arm_gap"]),
-        min_obstacle_gap=jnp.minimum(acc["min_obstacle_gap"], stats["min_obstacle_gap"]),
-        max_contact_force=jnp.maximum(acc["max_contact_force"], stats["max_contact_force"]),
-        overflow=acc["overflow"],
-    )
+    acc = dict(acc)
+    acc["max_speed"] = jnp.maximum(acc["max_speed"], jnp.max(speed))
+    acc["limited_count"] = acc["limited_count"] + jnp.sum(over).astype(jnp.int32)
+    acc["limited_amount"] = acc["limited_amount"] + jnp.sum(jnp.where(over, speed - p.v_max, 0.0))
     return x, v, Q, omega, rest, acc
 
 
@@ -103,22 +95,43 @@ def advance(p: RodParams, state: RodState, command, obst: Obstacles, ws: Workspa
         cand = jnp.zeros((p.n_arms, p.n_elems, K), jnp.int32)
         ok = jnp.zeros((p.n_arms, p.n_elems, K), bool)
         overflow = jnp.zeros((), jnp.int32)
+    ocand, ook, o_overflow = contact.obstacle_broadphase(p, state.x, obst)
+    overflow = overflow + o_overflow
     inf = jnp.asarray(np.inf, dtype)
     acc = dict(
         max_speed=jnp.zeros((), dtype),
         limited_count=jnp.zeros((), jnp.int32),
         limited_amount=jnp.zeros((), dtype),
-        min_arm_gap=inf if p.n_arms > 1 and use_contact else inf,
+        min_arm_gap=inf,
         min_obstacle_gap=inf,
         max_contact_force=jnp.zeros((), dtype),
         overflow=overflow,
     )
+    k = p.n_contact_interval if use_contact else n_substeps
+    if n_substeps % k:
+        raise ValueError(f"n_substeps={n_substeps} is not a multiple of the contact interval {k}")
+    base = state.base
 
-    def body(carry, _):
-        return substep(p, mat, carry, command, state.base, obst, ws, cand, ok, use_contact), None
+    def inner(carry, F_ext):
+        return substep(p, mat, carry, command, base, F_ext), None
+
+    def outer(carry, _):
+        x, v = carry[0], carry[1]
+        acc = carry[5]
+        if use_contact:
+            F_ext, stats = _contact(p, x, v, obst, ws, cand, ok, ocand, ook)
+            acc = dict(acc)
+            acc["min_arm_gap"] = jnp.minimum(acc["min_arm_gap"], stats["min_arm_gap"])
+            acc["min_obstacle_gap"] = jnp.minimum(acc["min_obstacle_gap"], stats["min_obstacle_gap"])
+            acc["max_contact_force"] = jnp.maximum(acc["max_contact_force"], stats["max_contact_force"])
+        else:
+            F_ext = jnp.zeros_like(x)
+        carry = carry[:5] + (acc,)
+        carry, _ = jax.lax.scan(lambda c, _: inner(c, F_ext), carry, None, length=k)
+        return carry, None
 
     carry = (state.x, state.v, state.Q, state.omega, state.rest, acc)
-    (x, v, Q, omega, rest, acc), _ = jax.lax.scan(body, carry, None, length=n_substeps)
+    (x, v, Q, omega, rest, acc), _ = jax.lax.scan(outer, carry, None, length=n_substeps // k)
     Q = rod.orthonormalize(Q)
     l_hat, lv_hat, _ = rest_geometry(p, rest)
     st = rod.strains(x, Q, jnp.swapaxes(state.base.rotation, -1, -2), l_hat, lv_hat)

@@ -23,7 +23,8 @@ class PhysicsMetrics:
     Contact: ``min_arm_gap`` / ``min_obstacle_gap`` [m] smallest surface distance over substeps
     (negative: penetration; arm-arm is capped at the broadphase margin, obstacle inf if none);
     ``max_arm_penetration`` / ``max_obstacle_penetration`` [m]; ``max_contact_force`` [N] largest
-    pair force; ``contact_overflow`` broadphase pairs that did not fit the candidate slots.
+    pair force; ``contact_overflow`` broadphase pairs (arm-arm and arm-sphere) within the margin that did not
+    fit the candidate slots (they get no force this step).
     ``nan``: any non-finite state; ``blowup``: non-finite or a node farther than 4 length_max from
     its base.
     """

@@ -33,8 +33,10 @@ class RodParams:
     limit (C2).
 
     Contact: penalty stiffness ``contact_stiffness`` [N/m], normal damping ``contact_damping``
-    [N s/m], Coulomb ``friction`` coefficient, ``contact_candidates`` arm-arm candidate segments kept
-    per segment by the broadphase (once per control step).
+    [N s/m], Coulomb ``friction`` coefficient, ``contact_candidates`` arm-arm candidate segments and
+    ``obstacle_candidates`` spheres kept per segment by the broadphase (once per control step). Contact forces are evaluated every
+    ``contact_interval`` substeps and held in between (0: chosen from the contact frequency, see
+    :attr:`n_contact_interval`).
 
     Integration: ``control_hz`` control steps per second, ``substeps`` symplectic position-Verlet
     substeps per control step (0: chosen from the stability estimate :meth:`stable_dt`).
@@ -51,7 +53,7 @@ class RodParams:
     gravity: float = 9.81
     damping: float = 2.0
     rot_damping: float = 2.0
-    rot_inertia_scale: float = 1.0
+    rot_inertia_scale: float = 4.0
     kappa_max: float = 8.0
     tau_max: float = 4.0
     length_min: float = 0.4
@@ -61,10 +63,12 @@ class RodParams:
     contact_stiffness: float = 1.0e4
     contact_damping: float = 5.0
     friction: float = 0.3
-    contact_candidates: int = 8
+    contact_candidates: int = 4
+    contact_interval: int = 0
+    obstacle_candidates: int = 2
     control_hz: float = 20.0
     substeps: int = 0
-    courant: float = 0.5
+    courant: float = 0.8
 
     def __post_init__(self) -> None:
         _check("n_arms", self.n_arms, 1, 4096)
@@ -90,11 +94,14 @@ class RodParams:
         _check("contact_damping", self.contact_damping, 0.0, 1e6)
         _check("friction", self.friction, 0.0, 10.0)
         _check("contact_candidates", self.contact_candidates, 1, 1024)
+        _check("contact_interval", self.contact_interval, 0, 10**6)
+        _check("obstacle_candidates", self.obstacle_candidates, 1, 1024)
         _check("control_hz", self.control_hz, 0.0, 1e5, lo_open=True)
         _check("substeps", self.substeps, 0, 10**6)
         _check("courant", self.courant, 0.0, 1.0, lo_open=True)
-        if int(self.substeps) != self.substeps:
-            raise ValueError(f"RodParams.substeps={self.substeps!r} must be an integer")
+        for name in ("n_arms", "n_nodes", "n_sections", "contact_candidates", "contact_interval", "obstacle_candidates", "substeps"):
+            if int(getattr(self, name)) != getattr(self, name):
+                raise ValueError(f"RodParams.{name}={getattr(self, name)!r} must be an integer")
 
     # ----- derived quantities (Python floats; static) -----
     @property
@@ -142,15 +149,38 @@ class RodParams:
         w_bend_rot = 2.0 * math.sqrt(E / (rho * j)) / h
         w_rot = math.sqrt(w_shear**2 + w_bend_rot**2)
         w_bend = math.sqrt(E * self.second_moment / (rho * self.area)) * (2.0 / h) ** 2
-        w_contact = 2.0 * math.sqrt(self.contact_stiffness / (0.5 * rho * self.area * h))
-        w = max(w_axial, w_rot, w_bend, w_contact)
+        w = max(w_axial, w_rot, w_bend)
         return self.courant * 2.0 / w
 
     @property
+    def contact_omega(self) -> float:
+        """Highest penalty-contact frequency [rad/s]: two node masses (reduced mass m / 2) on the
+        contact spring."""
+        m = self.density * self.area * self.length_min / self.n_elems
+        return math.sqrt(2.0 * self.contact_stiffness / m)
+
+    @property
+    def n_contact_interval(self) -> int:
+        """Substeps between contact evaluations: the largest k with contact_omega k dt <= 1 (well
+        inside the zero-order-hold stability bound of 2), dividing n_substeps."""
+        k = min(self._contact_k(self.dt), self.n_substeps)
+        while self.n_substeps % k:
+            k -= 1
+        return k
+
+    def _contact_k(self, dt: float) -> int:
+        if self.contact_interval:
+            return int(self.contact_interval)
+        return max(1, int(math.floor(1.0 / (self.contact_omega * dt))))
+
+    @property
     def n_substeps(self) -> int:
+        """Substeps per control step: ``substeps`` if set, else the smallest multiple of the contact
+        interval with dt <= stable_dt()."""
         if self.substeps:
             return int(self.substeps)
-        return max(1, math.ceil(self.control_dt / self.stable_dt()))
+        k = self._contact_k(self.stable_dt())
+        return k * max(1, math.ceil(self.control_dt / (k * self.stable_dt())))
 
     @property
     def control_dt(self) -> float:
