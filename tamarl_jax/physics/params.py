@@ -60,7 +60,7 @@ class RodParams:
     length_max: float = 0.6
     lag_time: float = 0.2
     v_max: float = 0.3
-    contact_stiffness: float = 1.0e4
+    contact_stiffness: float = 2.0e4
     contact_damping: float = 5.0
     friction: float = 0.3
     contact_candidates: int = 4
@@ -161,8 +161,9 @@ class RodParams:
 
     @property
     def n_contact_interval(self) -> int:
-        """Substeps between contact evaluations: the largest k with contact_omega k dt <= 1 (well
-        inside the zero-order-hold stability bound of 2), dividing n_substeps."""
+        """Substeps between contact evaluations: the largest k with contact_omega k dt <= 1.5 (inside
+        the stability bound 2 of a spring integrated with its force held over k dt), dividing
+        n_substeps."""
         k = min(self._contact_k(self.dt), self.n_substeps)
         while self.n_substeps % k:
             k -= 1
@@ -171,7 +172,9 @@ class RodParams:
     def _contact_k(self, dt: float) -> int:
         if self.contact_interval:
             return int(self.contact_interval)
-        return max(1, int(math.floor(1.0 / (self.contact_omega * dt))))
+        w = self.contact_omega
+        k_max = max(1, math.ceil(self.control_dt / dt))
+        return k_max if w == 0.0 else min(k_max, max(1, int(math.floor(1.5 / (w * dt)))))
 
     @property
     def n_substeps(self) -> int:
