@@ -1,0 +1,60 @@
+"""Static validation against analytic solutions and PyElastica (small sizes; full size in
+``python -m tamarl_jax.physics.validate``)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tamarl_jax import physics
+from tamarl_jax.physics import validate
+
+
+def test_cantilever_tip_deflection_matches_euler_bernoulli():
+    r = validate.cantilever(n_nodes=11)
+    assert r["error"] < 0.03, r
+
+
+def test_cantilever_float64():
+    with jax.enable_x64(True):
+        r = validate.cantilever(n_nodes=11, dtype=jnp.float64)
+    assert r["error"] < 0.03, r
+    assert r["residual_speed"] < 1e-4
+
+
+def test_constant_curvature_command_gives_arc():
+    r = validate.arc(n_nodes=11, a=0.7)
+    assert r["error"] < 0.03, r
+
+
+def test_twist_command_gives_commanded_twist():
+    r = validate.twist(n_nodes=11, a=0.8)
+    assert r["error"] < 0.03, r
+    assert r["tip_offset_m"] < 1e-3  # pure twist does not bend a straight rod
+
+
+def test_discretisation_refinement_converges():
+    r = validate.refinement(sizes=(6, 11, 21))
+    assert r["error"] < 1.0, r
+    assert r["cantilever_err_vs_timoshenko"][-1] < 0.01
+
+
+def test_static_shape_is_an_equilibrium_of_step():
+    p = physics.RodParams(n_arms=1, n_nodes=11)
+    base = physics.hanging_bases(jnp.zeros((1, 3)))
+    cmd = jnp.zeros(p.action_size).at[0::4].set(0.6).at[3].set(0.5)
+    x = physics.static_shape(p, cmd, physics.BasePose(base.position[0], base.rotation[0]))
+    rest = physics.action_to_command(p, cmd[None])
+    state = physics.init_state(p, base)
+    state = state.replace(rest=rest, command=rest)
+    ws = physics.Workspace(lo=-jnp.ones(3) * 5, hi=jnp.ones(3) * 5)
+    run = jax.jit(lambda s: jax.lax.scan(
+        lambda c, _: (physics.step(p, c, cmd[None], physics.Obstacles.empty(1), ws)[0], None), s, None, length=140)[0])
+    state = run(state)
+    assert np.max(np.abs(np.asarray(state.x[0]) - np.asarray(x))) < 1e-3
+    assert float(jnp.max(jnp.abs(state.x[0] - base.position[0]))) > 0.1
+
+
+def test_static_shape_matches_pyelastica():
+    r = validate.pyelastica(n_nodes=11, t_end=1.5)
+    assert r["error"] is not None
+    assert r["error"] < 0.02, r
