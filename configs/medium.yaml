@@ -5,7 +5,6 @@ env:
   n_targets: 6
   mount_spacing: 0.2
   target_tolerance: 0.05
-  target_depth: [0.30, 0.45]
-  target_reach: 0.15
+  target_jitter: 0.01
   obstacles: {count: 6, radius_min: 0.03, radius_max: 0.06, clearance: 0.03}
   schedule: {control_steps: 4, time_window: 100, latency: 1}

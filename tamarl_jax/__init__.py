@@ -10,3 +10,10 @@ Notation from the paper (Topology-Driven Anti-Entanglement Control for Soft Robo
 """
 
 __version__ = "0.1.0"
+
+
+def make_env(name: str = "simple", **overrides):
+    """The maintenance environment of scenario ``name``; see ``tamarl_jax.envs.make_env``."""
+    from tamarl_jax.envs import make_env as _make_env
+
+    return _make_env(name, **overrides)

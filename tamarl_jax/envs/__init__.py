@@ -1,3 +1,7 @@
-"""Multi-arm maintenance environment: task chains, scheduling and allocation (``tasks``)."""
+"""The multi-arm maintenance environment: scenarios, task chains, topology-aware state, rewards."""
 
 from tamarl_jax.envs import tasks
+from tamarl_jax.envs.arms_env import ArmsEnv, EnvState, eval_layouts, make_env
+from tamarl_jax.envs.config import ConfigError, EnvConfig, load
+
+__all__ = ["tasks", "ArmsEnv", "EnvState", "eval_layouts", "make_env", "ConfigError", "EnvConfig", "load"]

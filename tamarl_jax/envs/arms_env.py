@@ -30,6 +30,7 @@ from tamarl_jax.envs import tasks as T
 from tamarl_jax.envs.config import EnvConfig, load, rod_params
 from tamarl_jax.envs.layout import Layout, sample_layout
 from tamarl_jax.envs.metrics import EpisodeStats, step_metrics, update_stats
+from tamarl_jax.envs.reach import ReachTable, reach_error, reach_table
 
 
 @struct.dataclass
@@ -65,6 +66,8 @@ class ArmsEnv(Env):
         t = cfg.topology
         self.topo_cfg = topo.TopoConfig(c1=t.c1, lk_entangled=t.lk_entangled, tp_warning=t.tp_warning,
                                         n_max=cfg.n_arms, n_min=1)
+        with jax.ensure_compile_time_eval():
+            self._reach = reach_table(self.p)
 
     @property
     def n_arms(self) -> int:
@@ -103,9 +106,14 @@ class ArmsEnv(Env):
     def max_episode_steps(self) -> int:
         return self.cfg.schedule.time_window * self.cfg.schedule.control_steps
 
+    @property
+    def reach(self) -> ReachTable:
+        """Static-equilibrium tip table of one arm (computed once per physics config)."""
+        return self._reach
+
     def sample_layout(self, key: jax.Array) -> Layout:
         p = self.p
-        return sample_layout(self.cfg, key, p.radius, p.length, p.length_max)
+        return sample_layout(self.cfg, key, self.reach, p.radius, p.length, p.length_max)
 
     def reset(self, rng: jax.Array) -> State:
         k_layout, k_next = jax.random.split(rng)
@@ -116,7 +124,7 @@ class ArmsEnv(Env):
         rod = P.init_state(self.p, P.hanging_bases(layout.mounts))
         tasks = T.init_state(self.spec, self.n_arms)
         tips = rod.x[:, -1]
-        tasks, _ = T.apply_schedule(tasks, self.spec, T.greedy_schedule(tasks, self.spec, tips, layout.targets))
+        tasks, _ = T.apply_schedule(tasks, self.spec, self.greedy(tasks, layout, tips, None))
         braid = topo.braid_init(tips, capacity=self.cfg.topology.braid_capacity)
         feats = topo.topo_features(rod.x, braid.length, self.topo_cfg)
         s = EnvState(rod=rod, layout=layout, tasks=tasks, braid=braid, topo=feats,
@@ -133,6 +141,15 @@ class ArmsEnv(Env):
         has = tasks.assignment >= 0
         tgt = layout.targets[jnp.maximum(tasks.assignment, 0)]
         return jnp.where(has, jnp.linalg.norm(tips - tgt, axis=-1), 0.0)
+
+    def greedy(self, tasks: T.TaskState, layout: Layout, tips: jax.Array, n_concurrent) -> jax.Array:
+        """Greedy scheduler action (K,): each ready process goes to the nearest free arm (by tip
+        distance) among the arms that can reach its target, i.e. whose reach table has a tip
+        within ``target_tolerance`` of it."""
+        err = reach_error(self.reach, layout.mounts, layout.targets)
+        tip_d = jnp.linalg.norm(layout.targets[:, None] - tips[None], axis=-1)
+        cost = jnp.where(err <= self.cfg.target_tolerance, tip_d, jnp.inf)
+        return T.greedy_schedule(tasks, self.spec, tips, layout.targets, n_concurrent=n_concurrent, cost=cost)
 
     def scheduler_mask(self, s: EnvState) -> jax.Array:
         """(K, N + 1) legal scheduler choices (C4 / C5); column 0 (wait) is always legal."""
@@ -168,7 +185,7 @@ class ArmsEnv(Env):
         tasks = jax.tree.map(lambda a, b: jnp.where(boundary, a, b), adv_tasks, s.tasks)
         n_conc = topo.n_concurrent(braid.length, self.topo_cfg) if cfg.topology.aware and cfg.concurrency else None
         if sched is None:
-            sched_act = T.greedy_schedule(tasks, self.spec, tips, s.layout.targets, n_concurrent=n_conc)
+            sched_act = self.greedy(tasks, s.layout, tips, n_conc)
         else:
             sched_act = jnp.asarray(sched, jnp.int32)
         sched_tasks, n_rej = T.apply_schedule(tasks, self.spec, sched_act, n_concurrent=n_conc)

@@ -87,7 +87,9 @@ class TopologyConfig:
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """One scenario. Arms hang from mounts on the top face (z = 0) of the workspace box; targets
-    are points the arms' tips must hold within ``target_tolerance`` m while a process runs.
+    are points the arms' tips must hold within ``target_tolerance`` m while a process runs; each
+    is a static equilibrium tip position of its arm (envs/layout.py) moved by up to
+    ``target_jitter`` m.
     ``concurrency`` caps the number of busy arms by eq. 27 (with ``topology.aware``).
     ``physics`` holds physics.RodParams overrides as sorted (field, value) pairs."""
 
@@ -96,8 +98,7 @@ class EnvConfig:
     n_targets: int = 4
     mount_spacing: float = 0.2
     target_tolerance: float = 0.05
-    target_depth: tuple = (0.30, 0.45)
-    target_reach: float = 0.15
+    target_jitter: float = 0.01
     obs_nodes: int = 5
     obs_obstacles: int = 2
     concurrency: bool = False
@@ -150,9 +151,7 @@ def validate(cfg: EnvConfig) -> EnvConfig:
     _num("n_targets", cfg.n_targets, 1, MAX_TASKS, integer=True)
     _num("mount_spacing", cfg.mount_spacing, 0.0, 10.0, lo_open=True)
     _num("target_tolerance", cfg.target_tolerance, 0.0, 1.0, lo_open=True)
-    if len(cfg.target_depth) != 2 or not 0 < cfg.target_depth[0] <= cfg.target_depth[1]:
-        _fail("target_depth", "[d_min, d_max] with 0 < d_min <= d_max (m below the top face)", cfg.target_depth)
-    _num("target_reach", cfg.target_reach, 0.0, 10.0)
+    _num("target_jitter", cfg.target_jitter, 0.0, 1.0)
     _num("obs_nodes", cfg.obs_nodes, 2, 1024, integer=True)
     _num("obs_obstacles", cfg.obs_obstacles, 0, 64, integer=True)
     o = cfg.obstacles
@@ -205,11 +204,6 @@ def from_dict(data: dict, **overrides) -> EnvConfig:
         if not isinstance(phys, dict):
             _fail("physics", "a mapping of physics.RodParams fields", phys)
         kw["physics"] = tuple(sorted(phys.items()))
-    if "target_depth" in data:
-        td = data.pop("target_depth")
-        if not isinstance(td, (list, tuple)) or len(td) != 2:
-            _fail("target_depth", "a pair [d_min, d_max]", td)
-        kw["target_depth"] = (_num("target_depth[0]", td[0], 0, 10), _num("target_depth[1]", td[1], 0, 10))
     for f in dataclasses.fields(EnvConfig):
         if f.name in data:
             v = data.pop(f.name)

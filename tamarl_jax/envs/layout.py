@@ -1,9 +1,10 @@
 """Per-episode layouts: arm mounts, target points and spherical obstacles, sampled in JAX.
 
 Mounts sit on a regular grid (spacing ``mount_spacing`` m) on the top face z = 0 of the
-workspace box, arms hanging down. Each target is placed below a randomly chosen mount, at a depth
-in ``target_depth`` m and a horizontal offset of at most ``target_reach`` m, where a bent arm's tip
-reaches (checked by the scripted-controller test). Obstacles are placed by vectorised rejection
+workspace box, arms hanging down. Each target is a static equilibrium tip position of a randomly
+chosen arm (an entry of the reach table, envs/reach.py, turned to a random azimuth about the
+mount) moved by a uniform jitter of at most ``target_jitter`` m per axis, so every target is
+reachable by construction (the scripted-controller test checks it in the full dynamics). Obstacles are placed by vectorised rejection
 sampling: each takes the first of ``_CANDIDATES`` uniform candidates in the box that keeps its
 clearance from every straight hanging arm, every target and every obstacle placed before it. An
 obstacle with no valid candidate is left inactive and counted in ``n_dropped``, never silently.
@@ -17,6 +18,7 @@ import numpy as np
 from flax import struct
 
 from tamarl_jax.envs.config import EnvConfig
+from tamarl_jax.envs.reach import ReachTable
 from tamarl_jax.physics import Obstacles, Workspace
 
 _CANDIDATES = 64
@@ -62,7 +64,8 @@ def _segment_distance(points, top, bottom_z):
     return jnp.sqrt(jnp.sum(d * d, -1))
 
 
-def sample_layout(cfg: EnvConfig, key: jax.Array, arm_radius: float, arm_length: float, arm_length_max: float) -> Layout:
+def sample_layout(cfg: EnvConfig, key: jax.Array, table: ReachTable, arm_radius: float, arm_length: float,
+                  arm_length_max: float) -> Layout:
     """Random layout for one episode (jit / vmap over ``key``)."""
     mounts = jnp.asarray(mount_positions(cfg), jnp.float32)
     lo, hi = (jnp.asarray(v, jnp.float32) for v in workspace_box(cfg, arm_length_max))
@@ -71,12 +74,13 @@ def sample_layout(cfg: EnvConfig, key: jax.Array, arm_radius: float, arm_length:
     n, k = cfg.n_arms, cfg.n_targets
     which = jax.random.choice(kk[0], n, (k,), replace=k > n)
     ang = jax.random.uniform(kk[1], (k,), minval=0.0, maxval=2 * jnp.pi)
-    rad = cfg.target_reach * jnp.sqrt(jax.random.uniform(kk[2], (k,)))
-    depth = jax.random.uniform(kk[3], (k,), minval=cfg.target_depth[0], maxval=cfg.target_depth[1])
-    targets = mounts[which] + jnp.stack([rad * jnp.cos(ang), rad * jnp.sin(ang), -depth], -1)
+    entry = jax.random.randint(kk[2], (k,), 0, table.radial.shape[0])
+    rad, depth = table.radial[entry], table.depth[entry]
+    jitter = jax.random.uniform(kk[3], (k, 3), minval=-cfg.target_jitter, maxval=cfg.target_jitter)
+    targets = mounts[which] + jnp.stack([rad * jnp.cos(ang), rad * jnp.sin(ang), -depth], -1) + jitter
 
     o = cfg.obstacles
-    n_obs = max(o.count, 1)
+    n_obs = max(o.count, cfg.obs_obstacles, 1)
     keys = jax.random.split(k_o, n_obs)
 
     def place(placed, inp):

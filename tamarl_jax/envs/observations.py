@@ -58,7 +58,7 @@ def local_observations(env, s) -> jax.Array:
     k = jnp.maximum(assign, 0)
     cur = s.tasks.current[k]
     p_idx = jnp.minimum(cur, env.spec.p_max - 1)
-    dur = jnp.maximum(env.spec.duration_array[k, p_idx], 1)
+    dur = jnp.maximum(jnp.asarray(env.spec.duration_array)[k, p_idx], 1)
     rem = jnp.where(has, s.tasks.remaining[k, p_idx] / dur, 0.0)
     phase = (s.t % cfg.schedule.control_steps) / cfg.schedule.control_steps
     task = jnp.concatenate([rel_t, has[:, None].astype(tip.dtype), rem[:, None], jnp.full((n, 1), phase, tip.dtype)], -1)

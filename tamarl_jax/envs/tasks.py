@@ -256,17 +256,24 @@ def greedy_schedule(
     targets: jax.Array,
     n_concurrent: Optional[jax.Array] = None,
     arm_free: Optional[jax.Array] = None,
+    cost: Optional[jax.Array] = None,
 ) -> jax.Array:
     """Greedy scheduler action (K,) int32: nearest free arm for each pending process.
 
     Tasks are served in index order; each takes the free arm (ties: lowest index) whose tip
     (arm_tip (N, 3)) is closest to its target (targets (K, 3)), never an arm taken earlier in the
-    same action, and stops assigning once ``n_concurrent`` arms (eq. 27) would be busy.
+    same action, and stops assigning once ``n_concurrent`` arms (eq. 27) would be busy. With
+    ``cost`` (K, N) that matrix replaces the tip-target distance; an infinite entry means the
+    arm cannot serve that task, and a task with no finite, free arm waits.
     """
     n = state.assignment.shape[0]
     chex.assert_shape(arm_tip, (n, 3))
     chex.assert_shape(targets, (spec.n_tasks, 3))
-    dist = jnp.linalg.norm(targets[:, None, :] - arm_tip[None, :, :], axis=-1)
+    if cost is None:
+        dist = jnp.linalg.norm(targets[:, None, :] - arm_tip[None, :, :], axis=-1)
+    else:
+        chex.assert_shape(cost, (spec.n_tasks, n))
+        dist = cost
     free = state.assignment < 0
     if arm_free is not None:
         free = free & arm_free
@@ -277,7 +284,7 @@ def greedy_schedule(
         avail, budget = carry
         want, d = xs
         arm = jnp.argmin(jnp.where(avail, d, jnp.inf))
-        go = want & (budget > 0) & jnp.any(avail)
+        go = want & (budget > 0) & jnp.any(avail & jnp.isfinite(d))
         avail = avail & ~(go & (jnp.arange(n) == arm))
         return (avail, budget - go), jnp.where(go, arm + 1, 0).astype(jnp.int32)
 

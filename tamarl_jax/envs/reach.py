@@ -1,0 +1,105 @@
+"""Reachable tip positions of one arm: a table of static equilibria under held commands.
+
+Every section gets the same command: bend magnitude b (fraction of kappa_max) towards one
+horizontal direction and extension e in [-1, 1]. Gravity makes the shape far from a circular
+arc, so the table is measured on the rod model itself: each command is held for ``settle_s``
+simulated seconds from the straight hanging arm (contact-free) and the tip position is averaged
+over the last 20% of that time, which removes the residual sway. By the axial symmetry of a
+hanging arm, bending towards azimuth phi rotates the tip about the vertical axis through the
+mount, so a table over (b, e) gives the whole reachable set: radial offset r(b, e) and depth
+d(b, e) below the mount, in m.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from tamarl_jax import physics as P
+
+BENDS = (0.15, 0.3, 0.45, 0.6, 0.75)
+EXTENSIONS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+
+
+@struct.dataclass
+class ReachTable:
+    """``bend`` (R,), ``extension`` (R,) commands; ``radial`` (R,) and ``depth`` (R,) tip offsets [m]."""
+
+    bend: jax.Array
+    extension: jax.Array
+    radial: jax.Array
+    depth: jax.Array
+
+
+def disk_to_square(u: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Inverse of the elliptical grid map used by physics.action_to_command: the action pair
+    (a_x, a_y) in [-1, 1]^2 whose normalised curvature is the disk point (u, v), u^2 + v^2 <= 1."""
+    s2 = 2.0 * np.sqrt(2.0)
+    t = 2.0 + u * u - v * v
+    w = 2.0 - u * u + v * v
+    ax = 0.5 * jnp.sqrt(jnp.maximum(t + s2 * u, 0.0)) - 0.5 * jnp.sqrt(jnp.maximum(t - s2 * u, 0.0))
+    ay = 0.5 * jnp.sqrt(jnp.maximum(w + s2 * v, 0.0)) - 0.5 * jnp.sqrt(jnp.maximum(w - s2 * v, 0.0))
+    return ax, ay
+
+
+def bend_action(p: P.RodParams, bend, extension, azimuth) -> jax.Array:
+    """(action_size,) action bending every section by ``bend`` towards world azimuth ``azimuth``
+    (rad, from +x) with extension ``extension``, for an arm hanging from ``hanging_bases``
+    (whose curvature kappa_x bends the tip towards +y and kappa_y towards +x)."""
+    u, v = bend * jnp.sin(azimuth), bend * jnp.cos(azimuth)
+    ax, ay = disk_to_square(u, v)
+    sec = jnp.stack([ax, ay, jnp.zeros_like(ax), jnp.asarray(extension, ax.dtype)])
+    return jnp.tile(sec, p.n_sections)
+
+
+def reach_table(p: P.RodParams, settle_s: float = 4.0) -> ReachTable:
+    """The reachable-set table of one arm of ``p`` (computed once per arm model, on the host)."""
+    return _single_arm_table(dataclasses.replace(p, n_arms=1), settle_s)
+
+
+@functools.lru_cache(maxsize=None)
+def _single_arm_table(q: P.RodParams, settle_s: float) -> ReachTable:
+    base = P.hanging_bases(jnp.zeros((1, 3)))
+    ws = P.Workspace(lo=jnp.full((3,), -1e3), hi=jnp.full((3,), 1e3))
+    obst = P.Obstacles.empty(1)
+    s0 = P.init_state(q, base)
+    n_steps = max(5, int(round(settle_s / P.control_dt(q))))
+    tail = max(1, n_steps // 5)
+    b, e = np.meshgrid(np.asarray(BENDS), np.asarray(EXTENSIONS), indexing="ij")
+    b, e = b.ravel(), e.ravel()
+    actions = jax.vmap(lambda bb, ee: bend_action(q, bb, ee, 0.0))(jnp.asarray(b, jnp.float32), jnp.asarray(e, jnp.float32))
+
+    def settle(a):
+        def body(s, _):
+            s, _ = P.step(q, s, a[None], obst, ws)
+            return s, s.x[0, -1]
+
+        _, tips = jax.lax.scan(body, s0, None, length=n_steps)
+        return jnp.mean(tips[-tail:], axis=0)
+
+    tips = np.asarray(jax.jit(jax.vmap(settle))(actions))
+    return ReachTable(bend=jnp.asarray(b, jnp.float32), extension=jnp.asarray(e, jnp.float32),
+                      radial=jnp.asarray(np.hypot(tips[:, 0], tips[:, 1]), jnp.float32),
+                      depth=jnp.asarray(-tips[:, 2], jnp.float32))
+
+
+def inverse(table: ReachTable, radial, depth) -> tuple[jax.Array, jax.Array]:
+    """(bend, extension) of the table entry whose tip is nearest to (radial, depth) m."""
+    d = (table.radial - radial[..., None]) ** 2 + (table.depth - depth[..., None]) ** 2
+    i = jnp.argmin(d, axis=-1)
+    return table.bend[i], table.extension[i]
+
+
+def reach_error(table: ReachTable, mounts: jax.Array, points: jax.Array) -> jax.Array:
+    """(K, N) distance [m] in the (radial, depth) plane from each point (K, 3) to the nearest
+    table tip of each arm mounted at ``mounts`` (N, 3): how far the point lies off the arm's
+    reachable set (0 for a table tip)."""
+    rel = points[:, None, :] - mounts[None, :, :]
+    radial = jnp.hypot(rel[..., 0], rel[..., 1])
+    d = (table.radial - radial[..., None]) ** 2 + (table.depth + rel[..., 2:3]) ** 2
+    return jnp.sqrt(jnp.min(d, axis=-1))

@@ -1,0 +1,75 @@
+"""Wrappers: auto-reset with a fresh layout, batching over environments, and a per-agent view.
+
+``AutoResetWrapper`` differs from brax's training wrapper of the same name on purpose: brax
+restores the first state of the episode, which would replay one layout forever; this one draws
+a new layout from the key carried in the state. The finished episode's metrics are kept in
+``info["episode_metrics"]`` (updated on the step where ``done`` is 1) so they can be logged.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State, Wrapper
+
+
+class AutoResetWrapper(Wrapper):
+    """Resets an environment whose step returned ``done`` = 1 on a freshly sampled layout."""
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        state.info["episode_metrics"] = dict(state.metrics)
+        state.info["episode_done"] = jnp.zeros(())
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        episode_metrics = state.info["episode_metrics"]
+        state = self.env.step(state, action)
+        return self._maybe_reset(state, episode_metrics)
+
+    def step_scheduled(self, state: State, action: jax.Array, scheduler_action: jax.Array) -> State:
+        episode_metrics = state.info["episode_metrics"]
+        state = self.env.step_scheduled(state, action, scheduler_action)
+        return self._maybe_reset(state, episode_metrics)
+
+    def _maybe_reset(self, state: State, episode_metrics: dict) -> State:
+        done = state.done > 0
+        key, sub = jax.random.split(state.pipeline_state.key)
+        fresh = self.env.reset(sub)
+        fresh = fresh.replace(pipeline_state=fresh.pipeline_state.replace(key=jax.random.fold_in(key, 1)))
+        pick = lambda a, b: jnp.where(jnp.reshape(done, done.shape + (1,) * (a.ndim - done.ndim)), a, b)
+        info = {k: pick(fresh.info[k], v) if k in fresh.info else v for k, v in state.info.items()}
+        for k in ("arm_rewards", "arm_rewards_eval", "scheduler_reward", "agent_done", "truncated"):
+            info[k] = state.info[k]
+        info["episode_metrics"] = {k: jnp.where(done, state.metrics[k], episode_metrics[k]) for k in state.metrics}
+        info["episode_done"] = done.astype(jnp.float32)
+        ps = jax.tree.map(pick, fresh.pipeline_state, state.pipeline_state.replace(key=key))
+        return state.replace(pipeline_state=ps, obs=pick(fresh.obs, state.obs), metrics=state.metrics, info=info)
+
+
+class VmapWrapper(Wrapper):
+    """Batches reset over a (B, 2) key array and step over leading-axis-B states and actions."""
+
+    def reset(self, rng: jax.Array) -> State:
+        return jax.vmap(self.env.reset)(rng)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return jax.vmap(self.env.step)(state, action)
+
+    def step_scheduled(self, state: State, action: jax.Array, scheduler_action: jax.Array) -> State:
+        return jax.vmap(self.env.step_scheduled)(state, action, scheduler_action)
+
+
+def agent_names(n_arms: int) -> list[str]:
+    return [f"arm_{j}" for j in range(n_arms)]
+
+
+def multi_agent_view(state: State) -> tuple[dict, dict, dict]:
+    """(observations, rewards, dones) keyed by agent name, JaxMARL style; dones has "__all__"."""
+    n = state.obs.shape[-2]
+    names = agent_names(n)
+    obs = {a: state.obs[..., j, :] for j, a in enumerate(names)}
+    rew = {a: state.info["arm_rewards"][..., j] for j, a in enumerate(names)}
+    dones = {a: state.info["agent_done"][..., j] for j, a in enumerate(names)}
+    dones["__all__"] = state.done > 0
+    return obs, rew, dones

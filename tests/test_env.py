@@ -1,0 +1,254 @@
+"""The maintenance environment: determinism, C4/C5, progress only at the target, feasibility,
+entanglement metric, reward signs, wrappers, layouts, rendering and config errors."""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tamarl_jax
+from tamarl_jax.envs import ConfigError, eval_layouts, make_env
+from tamarl_jax.envs import tasks as T
+from tamarl_jax.envs.reach import reach_error
+from tamarl_jax.envs.render import render, save_video
+from tamarl_jax.envs.scripted import reach_policy, wrap_policy
+from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper, multi_agent_view
+
+
+@pytest.fixture(scope="module")
+def simple():
+    return make_env("simple")
+
+
+def rollout_fn(env, policy, length, record):
+    def run(key):
+        s = env.reset(key)
+
+        def body(s, _):
+            s2 = env.step(s, policy(s))
+            return s2, record(s, s2)
+
+        return jax.lax.scan(body, s, None, length=length)
+
+    return jax.jit(run)
+
+
+@pytest.fixture(scope="module")
+def scripted_runs(simple):
+    """Reach-policy episodes on 3 simple layouts, recording what the checks below need."""
+    pol = reach_policy(simple)
+
+    def record(s, s2):
+        ps, ps2 = s.pipeline_state, s2.pipeline_state
+        return dict(assign=ps.tasks.assignment, remaining=ps.tasks.remaining, remaining2=ps2.tasks.remaining,
+                    dist2=jnp.linalg.norm(ps2.rod.x[:, -1] - ps.layout.targets[jnp.maximum(ps.tasks.assignment, 0)], axis=-1),
+                    t2=ps2.t, metrics=s2.metrics, done=s2.done, reward=s2.reward,
+                    arm=s2.info["arm_rewards"], arm_eval=s2.info["arm_rewards_eval"])
+
+    run = rollout_fn(simple, lambda s: pol(s.pipeline_state), simple.max_episode_steps, record)
+    keys = jax.random.split(jax.random.PRNGKey(7), 3)
+    return jax.vmap(run)(keys)
+
+
+def test_scripted_controller_completes_the_simple_scenario(scripted_runs):
+    final, rec = scripted_runs
+    completion = np.asarray(rec["metrics"]["completion_rate"])[:, -1]
+    np.testing.assert_allclose(completion, 1.0)
+    assert np.all(np.asarray(rec["done"]).max(axis=1) == 1.0)
+    assert np.all(np.asarray(rec["metrics"]["nan"]) == 0)
+
+
+def test_process_advances_only_while_its_arm_holds_the_target(scripted_runs, simple):
+    """Whenever a task's remaining work drops, the arm assigned to it was within tolerance at
+    every control step of that schedule step; and this happened (the check is not vacuous)."""
+    _, rec = scripted_runs
+    cs, tol = simple.cfg.schedule.control_steps, simple.cfg.target_tolerance
+    assign, rem, rem2 = (np.asarray(rec[k]) for k in ("assign", "remaining", "remaining2"))
+    dist, t2 = np.asarray(rec["dist2"]), np.asarray(rec["t2"])
+    advanced = 0
+    for e in range(assign.shape[0]):
+        for i in range(assign.shape[1]):
+            dropped = np.nonzero((rem[e, i] - rem2[e, i]).sum(axis=1) > 0)[0]
+            if dropped.size == 0:
+                continue
+            assert t2[e, i] % cs == 0
+            for k in dropped:
+                arms = np.nonzero(assign[e, i] == k)[0]
+                assert arms.size == 1
+                window = slice(i - cs + 1, i + 1)
+                assert np.all(assign[e, window, arms[0]] == k)
+                assert np.all(dist[e, window, arms[0]] <= tol)
+                advanced += 1
+    assert advanced > 20
+
+
+def test_reward_terms_have_documented_signs(scripted_runs):
+    _, rec = scripted_runs
+    m = {k: np.asarray(v) for k, v in rec["metrics"].items()}
+    assert np.all((m["r_precision"] >= 0) & (m["r_precision"] <= 1))
+    assert np.all(m["r_safety"] <= 0) and np.all(m["r_balance"] <= 0)
+    for k in ("r_collab", "r_topo_local", "r_task", "r_throughput", "r_topo"):
+        assert np.all(m[k] >= 0), k
+    assert m["r_task"].sum() > 0 and m["r_precision"].max() > 0.5
+    np.testing.assert_allclose(np.asarray(rec["reward"]), np.asarray(rec["arm"]).mean(-1), rtol=1e-5, atol=1e-6)
+
+
+def test_same_seed_same_rollout_and_vmapped_envs_independent(simple):
+    n, a = simple.n_arms, simple.action_size
+
+    def policy_for(seed):
+        return lambda s: jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(seed), s.pipeline_state.t), (n, a), minval=-1, maxval=1)
+
+    def record(s, s2):
+        return s2.obs
+
+    run_a = rollout_fn(simple, policy_for(1), 12, record)
+    k0, k1 = jax.random.PRNGKey(0), jax.random.PRNGKey(1)
+    _, obs0 = run_a(k0)
+    _, obs0b = run_a(k0)
+    np.testing.assert_array_equal(np.asarray(obs0), np.asarray(obs0b))
+    _, obs1 = run_a(k1)
+    assert not np.allclose(np.asarray(obs0), np.asarray(obs1))
+    venv = VmapWrapper(simple)
+    keys = jnp.stack([k0, k1])
+    step = jax.jit(venv.step)
+    s = jax.jit(venv.reset)(keys)
+    s_other = s
+    for t in range(12):
+        act0 = policy_for(1)(jax.tree.map(lambda x: x[0], s))
+        act1 = policy_for(1)(jax.tree.map(lambda x: x[1], s))
+        s = step(s, jnp.stack([act0, act1]))
+        s_other = step(s_other, jnp.stack([act0, jnp.zeros_like(act1)]))
+        np.testing.assert_allclose(np.asarray(s.obs[0]), np.asarray(obs0[t]), rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(s.obs[0]), np.asarray(s_other.obs[0]))
+    assert np.all(np.isfinite(np.asarray(s.obs)))
+
+
+def test_random_scheduler_actions_never_violate_c4_or_c5():
+    env = make_env("simple", schedule={"control_steps": 1, "time_window": 40})
+    n, k = env.n_arms, env.cfg.n_targets
+    key0 = jax.random.PRNGKey(3)
+
+    def run(key):
+        s = env.reset(key)
+
+        def body(s, i):
+            sched = jax.random.randint(jax.random.fold_in(key0, i), (k,), 0, n + 1)
+            s2 = env.step_scheduled(s, jnp.zeros((n, env.action_size)), sched)
+            return s2, (s2.pipeline_state.tasks.assignment, T.ready_mask(s.pipeline_state.tasks, env.spec), sched)
+
+        return jax.lax.scan(body, s, jnp.arange(40))
+
+    final, (assign, ready, sched) = jax.jit(run)(jax.random.PRNGKey(0))
+    assign = np.asarray(assign)
+    for a in assign:
+        busy = a[a >= 0]
+        assert len(busy) == len(set(busy.tolist()))
+    ts = final.pipeline_state.tasks
+    t_start, t_end = np.asarray(ts.t_start), np.asarray(ts.t_end)
+    for kk in range(k):
+        for m in range(1, env.spec.n_processes[kk]):
+            if t_start[kk, m] >= 0:
+                assert t_end[kk, m - 1] >= 0 and t_start[kk, m] >= t_end[kk, m - 1] + env.cfg.schedule.latency
+    assert float(final.metrics["scheduler_rejected"]) > 0
+
+
+def test_wrapping_two_arms_raises_an_entanglement_event():
+    env = make_env("simple", n_arms=2, n_targets=1, mount_spacing=0.1, obstacles={"count": 0})
+
+    def record(s, s2):
+        return s2.metrics
+
+    _, wrap = rollout_fn(env, lambda s: wrap_policy(env)(s.pipeline_state), 200, record)(jax.random.PRNGKey(0))
+    _, swing = rollout_fn(env, lambda s: wrap_policy(env, swing=True)(s.pipeline_state), 200, record)(jax.random.PRNGKey(0))
+    assert float(np.max(wrap["max_abs_lk"])) > 0.6
+    assert float(wrap["episode_entangle_events"][-1]) >= 1 and float(wrap["episode_entangled"][-1]) == 1.0
+    assert float(wrap["episode_entangled_steps"][-1]) == float(np.sum(wrap["entangled"]))
+    assert float(np.max(wrap["r_topo_local"])) > 1.0
+    assert float(np.max(swing["max_abs_lk"])) < 0.5 and float(swing["episode_entangle_events"][-1]) == 0
+    assert float(np.min(wrap["min_arm_gap"])) > -0.05 * env.p.radius
+
+
+def test_topology_flags_change_observations_and_training_reward():
+    aware = make_env("simple", n_arms=2, n_targets=1, mount_spacing=0.1, obstacles={"count": 0})
+    blind = make_env("simple", n_arms=2, n_targets=1, mount_spacing=0.1, obstacles={"count": 0},
+                     topology={"aware": False, "reward": False})
+    assert aware.observation_size == blind.observation_size + aware.n_arms + 6
+    assert aware.global_state_size > blind.global_state_size
+
+    def record(s, s2):
+        return s2.info["arm_rewards"], s2.info["arm_rewards_eval"], s2.metrics["r_topo_local"]
+
+    for env in (aware, blind):
+        s = env.reset(jax.random.PRNGKey(0))
+        assert s.obs.shape == (env.n_arms, env.observation_size)
+        assert s.info["global_state"].shape == (env.global_state_size,)
+    _, (arm, arm_eval, topo_local) = rollout_fn(blind, lambda s: wrap_policy(blind)(s.pipeline_state), 120, record)(jax.random.PRNGKey(0))
+    gap = np.asarray(arm_eval).mean(-1) - np.asarray(arm).mean(-1)
+    np.testing.assert_allclose(gap, -blind.cfg.reward.topo_local * np.asarray(topo_local), rtol=1e-4, atol=1e-5)
+    assert np.max(np.asarray(topo_local)) > 0
+
+
+def test_auto_reset_draws_a_new_layout_and_keeps_episode_metrics():
+    env = AutoResetWrapper(make_env("simple", schedule={"control_steps": 1, "time_window": 3}))
+    s = env.reset(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)
+    first = np.asarray(s.pipeline_state.layout.targets)
+    zeros = jnp.zeros((env.n_arms, env.action_size))
+    for _ in range(3):
+        s = step(s, zeros)
+    assert float(s.done) == 1.0 and float(s.info["episode_done"]) == 1.0
+    assert int(s.pipeline_state.t) == 0 and not np.allclose(np.asarray(s.pipeline_state.layout.targets), first)
+    assert float(s.info["episode_metrics"]["completion_rate"]) == float(s.metrics["completion_rate"])
+    obs, rew, dones = multi_agent_view(s)
+    assert set(obs) == {f"arm_{j}" for j in range(env.n_arms)} and bool(dones["__all__"])
+
+
+def test_eval_layouts_are_reproducible_and_valid(simple):
+    a = eval_layouts(simple, 6, seed=3)
+    b = eval_layouts("simple", 6, seed=3)
+    np.testing.assert_array_equal(np.asarray(a.targets), np.asarray(b.targets))
+    c = eval_layouts(simple, 6, seed=4)
+    assert not np.allclose(np.asarray(a.targets), np.asarray(c.targets))
+    p, cfg = simple.p, simple.cfg
+    for i in range(6):
+        mounts, targets = np.asarray(a.mounts[i]), np.asarray(a.targets[i])
+        err = np.asarray(reach_error(simple.reach, jnp.asarray(mounts), jnp.asarray(targets)))
+        assert np.all(err.min(axis=1) <= np.sqrt(3) * cfg.target_jitter + 1e-6)
+        ob = a.obstacles
+        for c_, r_, act in zip(np.asarray(ob.center[i]), np.asarray(ob.radius[i]), np.asarray(ob.active[i])):
+            if not act:
+                continue
+            horiz = np.linalg.norm(c_[None, :2] - mounts[:, :2], axis=-1)
+            above = c_[2] >= -p.length
+            assert np.all(~above | (horiz >= r_ + p.radius)), "obstacle on a hanging arm"
+            assert np.all(np.linalg.norm(targets - c_, axis=-1) >= r_ + cfg.target_tolerance)
+        assert int(a.n_dropped[i]) + int(np.sum(np.asarray(ob.active[i]))) == cfg.obstacles.count
+
+
+def test_render_and_video(simple, tmp_path):
+    s = simple.reset(jax.random.PRNGKey(0))
+    frame = render(simple, s)
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
+    path = save_video([frame, frame], str(tmp_path / "roll.gif"))
+    assert os.path.getsize(path) > 0
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [({"n_arms": 0}, "'n_arms' must be in"), ({"n_targets": 9}, "'n_targets' must be in"),
+     ({"schedule": {"time_window": -1}}, "'schedule.time_window'"), ({"speed": 1}, "unknown config field 'speed'"),
+     ({"reward": {"precison": 1.0}}, "unknown config field 'reward.precison'"),
+     ({"topology": {"aware": 1}}, "'topology.aware' must be true or false"),
+     ({"physics": {"radius": -1.0}}, "RodParams.radius"), ({"target_tolerance": 0}, "'target_tolerance'")],
+)
+def test_config_errors_name_the_field(overrides, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
+        tamarl_jax.envs.load("simple", **overrides)
+
+
+def test_unknown_scenario_lists_known_ones():
+    with pytest.raises(ConfigError, match="known scenarios: .*complex.*medium.*simple"):
+        make_env("tiny")
