@@ -1,0 +1,71 @@
+"""Full environment steps per second (physics + topology + tasks + observations + auto-reset).
+
+For each scenario and batch size B, times a jitted ``lax.scan`` of T steps of
+``VmapWrapper(AutoResetWrapper(env))`` under uniform random actions generated inside the program,
+and reports environment steps per second (B * T / seconds) and compile time.
+Run: ``python bench/env.py [--scenarios simple,medium,complex] [--batch-sizes ...] [--out f.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import csv_ints, hardware, time_compiled, write_json  # noqa: E402
+
+from tamarl_jax.envs import make_env  # noqa: E402
+from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper  # noqa: E402
+
+
+def rollout_program(env, steps: int):
+    venv = VmapWrapper(AutoResetWrapper(env))
+    n, a = env.n_arms, env.action_size
+
+    @jax.jit
+    def run(keys):
+        state = venv.reset(keys)
+
+        def body(s, t):
+            act = jax.random.uniform(jax.random.fold_in(keys[0], t), (keys.shape[0], n, a), minval=-1.0, maxval=1.0)
+            s = venv.step(s, act)
+            return s, s.reward.mean()
+
+        state, r = jax.lax.scan(body, state, jnp.arange(steps))
+        return r.sum() + state.metrics["nan"].sum()
+
+    return run
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", default="simple,medium,complex")
+    ap.add_argument("--batch-sizes", default="1,16,128")
+    ap.add_argument("--steps", type=int, default=20, help="control steps per timed call")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    hw = hardware()
+    print(f"# environment benchmark on {hw['device']} ({hw['backend']}), JAX {hw['jax']}, {hw['cpu_count']} CPU cores")
+    print(f"{'scenario':>8} {'arms':>4} {'batch':>6} {'steps':>5} {'compile_s':>9} {'s/call':>8} {'env-steps/s':>12}")
+    rows = []
+    for name in args.scenarios.split(","):
+        env = make_env(name)
+        run = rollout_program(env, args.steps)
+        for b in csv_ints(args.batch_sizes):
+            keys = jax.random.split(jax.random.PRNGKey(0), b)
+            compile_s, per_call = time_compiled(run, keys, repeats=3, min_seconds=0.0)
+            rate = b * args.steps / per_call
+            rows.append({"scenario": name, "n_arms": env.n_arms, "batch": b, "steps": args.steps, "compile_s": compile_s,
+                         "seconds_per_call": per_call, "env_steps_per_s": rate, "substeps": env.p.n_substeps})
+            print(f"{name:>8} {env.n_arms:>4} {b:>6} {args.steps:>5} {compile_s:>9.1f} {per_call:>8.3f} {rate:>12.0f}")
+    result = {"hardware": hw, "rows": rows}
+    write_json(args.out, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()
