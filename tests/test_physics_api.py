@@ -28,6 +28,7 @@ def test_params_hashable_and_substeps_consistent():
     assert p.dt <= p.stable_dt() * (1 + 1e-12)
     assert p.n_substeps % p.n_contact_interval == 0
     assert p.contact_omega * p.n_contact_interval * p.dt <= 1.5
+    assert physics.RodParams(contact_stiffness=0.0).n_contact_interval == 1
 
 
 def test_action_mapping_limits_and_lengths():
@@ -95,3 +96,24 @@ def test_float64_step_keeps_dtype_and_matches_float32():
         assert s64.x.dtype == jnp.float64 and s64.Q.dtype == jnp.float64
         assert not bool(m.nan)
         np.testing.assert_allclose(np.asarray(s64.x), np.asarray(s32.x), atol=1e-4)
+
+
+def test_small_product_paths_agree():
+    """The accelerator (multiply-reduce) and CPU (einsum) forms of the 3 x 3 products agree."""
+    from tamarl_jax.physics import rod
+
+    p = physics.RodParams(n_arms=2, n_nodes=6, substeps=8)
+    ws = physics.default_workspace(p)
+    s = physics.init_state(p, physics.default_bases(p, ws))
+    a = jax.random.uniform(jax.random.PRNGKey(3), (2, p.action_size), minval=-1, maxval=1)
+    out = {}
+    for mode in ("einsum", "reduce"):
+        rod.SMALL_PRODUCTS = mode
+        try:
+            st = s
+            for _ in range(3):
+                st, _ = physics.step.__wrapped__(p, st, a, physics.Obstacles.empty(1), ws)
+            out[mode] = np.asarray(st.x)
+        finally:
+            rod.SMALL_PRODUCTS = "auto"
+    np.testing.assert_allclose(out["einsum"], out["reduce"], atol=1e-5)

@@ -20,7 +20,7 @@ from tamarl_jax.physics.state import Obstacles, RodState, Workspace
 
 def _kinematic(x, Q, v, omega, base, h):
     x = x + h * v
-    Q = jnp.einsum("...ij,...jk->...ik", rod.rotation_exp(h * omega), Q)
+    Q = rod.matmul3(rod.rotation_exp(h * omega), Q)
     x = x.at[:, 0].set(base.position)
     return x, Q
 
@@ -107,7 +107,7 @@ def advance(p: RodParams, state: RodState, command, obst: Obstacles, ws: Workspa
         max_contact_force=jnp.zeros((), dtype),
         overflow=overflow,
     )
-    k = p.n_contact_interval if use_contact else n_substeps
+    k = p.n_contact_interval if use_contact else 1
     if n_substeps % k:
         raise ValueError(f"n_substeps={n_substeps} is not a multiple of the contact interval {k}")
     base = state.base
@@ -127,7 +127,8 @@ def advance(p: RodParams, state: RodState, command, obst: Obstacles, ws: Workspa
         else:
             F_ext = jnp.zeros_like(x)
         carry = carry[:5] + (acc,)
-        carry, _ = jax.lax.scan(lambda c, _: inner(c, F_ext), carry, None, length=k)
+        for _ in range(k):  # contact interval is small (1-4): unrolled
+            carry, _ = inner(carry, F_ext)
         return carry, None
 
     carry = (state.x, state.v, state.Q, state.omega, state.rest, acc)

@@ -174,7 +174,7 @@ class RodParams:
             return int(self.contact_interval)
         w = self.contact_omega
         k_max = max(1, math.ceil(self.control_dt / dt))
-        return k_max if w == 0.0 else min(k_max, max(1, int(math.floor(1.5 / (w * dt)))))
+        return 1 if w == 0.0 else min(k_max, max(1, int(math.floor(1.5 / (w * dt)))))
 
     @property
     def n_substeps(self) -> int:

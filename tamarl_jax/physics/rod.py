@@ -4,6 +4,7 @@ axis -2 of (..., M, 3), elements axis -3 of directors (..., E, 3, 3)."""
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from flax import struct
 
@@ -57,18 +58,47 @@ def _next_mean(a):
     return 0.5 * (jnp.concatenate([a[..., 1:, :], z], axis=-2) + a)
 
 
+def _use_reduce() -> bool:
+    """Small 3 x 3 products as multiply-reduce (fuses into the elementwise kernels on accelerators)
+    or as einsum (XLA:CPU's small-GEMM path is faster on CPU). Same arithmetic either way."""
+    return SMALL_PRODUCTS == "reduce" or (SMALL_PRODUCTS == "auto" and jax.default_backend() != "cpu")
+
+
+SMALL_PRODUCTS = "auto"  # "auto" | "reduce" | "einsum"
+
+
 def matvec(Q, a):
+    """Q a for (..., 3, 3) x (..., 3)."""
+    if _use_reduce():
+        return jnp.sum(Q * a[..., None, :], axis=-1)
     return jnp.einsum("...ij,...j->...i", Q, a)
 
 
 def rmatvec(Q, a):
+    """Q^T a for (..., 3, 3) x (..., 3)."""
+    if _use_reduce():
+        return jnp.sum(Q * a[..., :, None], axis=-2)
     return jnp.einsum("...ji,...j->...i", Q, a)
+
+
+def matmul3(A, B):
+    """A B for stacks of 3 x 3 matrices."""
+    if _use_reduce():
+        return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+    return jnp.einsum("...ij,...jk->...ik", A, B)
+
+
+def _frame_products(Q):
+    """R_k = Q_{k+1} Q_k^T for consecutive frames (..., E, 3, 3) -> (..., E-1, 3, 3)."""
+    if _use_reduce():
+        return jnp.sum(Q[..., 1:, :, None, :] * Q[..., :-1, None, :, :], axis=-1)
+    return jnp.einsum("...kij,...klj->...kil", Q[..., 1:, :, :], Q[..., :-1, :, :])
 
 
 def rotation_log(Q):
     """Rotation vector (..., E-1, 3) taking director frame k to k+1 in PyElastica's convention
     (Q_{k+1} = exp(-[u]x) Q_k); angle from atan2, accurate in float32 for small angles."""
-    R = jnp.einsum("...kij,...klj->...kil", Q[..., 1:, :, :], Q[..., :-1, :, :])
+    R = _frame_products(Q)
     s = 0.5 * jnp.stack(
         [R[..., 1, 2] - R[..., 2, 1], R[..., 2, 0] - R[..., 0, 2], R[..., 0, 1] - R[..., 1, 0]], axis=-1
     )
@@ -95,7 +125,8 @@ def rotation_exp(u):
         -2,
     )
     eye = jnp.eye(3, dtype=u.dtype)
-    return eye - a[..., None, None] * K + b[..., None, None] * (K @ K)
+    K2 = u[..., :, None] * u[..., None, :] - th2[..., None, None] * eye
+    return eye - a[..., None, None] * K + b[..., None, None] * K2
 
 
 def orthonormalize(Q):
