@@ -110,9 +110,10 @@ def test_small_product_paths_agree():
     for mode in ("einsum", "reduce"):
         rod.SMALL_PRODUCTS = mode
         try:
+            f = jax.jit(lambda st: physics.step.__wrapped__(p, st, a, physics.Obstacles.empty(1), ws)[0])
             st = s
             for _ in range(3):
-                st, _ = physics.step.__wrapped__(p, st, a, physics.Obstacles.empty(1), ws)
+                st = f(st)
             out[mode] = np.asarray(st.x)
         finally:
             rod.SMALL_PRODUCTS = "auto"
