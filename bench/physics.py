@@ -11,6 +11,8 @@ Plain JAX (imports only jax, numpy and tamarl_jax.physics); PyElastica is option
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import platform
@@ -112,7 +114,8 @@ def bench_peer(p, n_arms: int, sim_time: float):
         rod.rest_kappa[:] = kh[1:].T
     steps = int(round(sim_time / dt))
     t0 = time.perf_counter()
-    ea.integrate(ea.PositionVerlet(), sim, sim_time, steps, progress_bar=False)
+    with contextlib.redirect_stdout(io.StringIO()):  # integrate() prints the final time
+        ea.integrate(ea.PositionVerlet(), sim, sim_time, steps, progress_bar=False)
     wall = time.perf_counter() - t0
     finite = bool(all(np.all(np.isfinite(r.position_collection)) for r in rods))
     return dict(dt=dt, steps=steps, sim_s=sim_time, wall_s=wall, sim_s_per_wall_s=sim_time / wall, finite=finite)

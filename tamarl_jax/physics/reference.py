@@ -8,6 +8,8 @@ which converges to our clamp as ``stub`` -> 0."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import time
 
 import numpy as np
@@ -60,7 +62,8 @@ def pyelastica_static(p: RodParams, kappa_hat, base_position, base_rotation, *, 
     steps = int(round(t_end / dt))
     stepper = ea.PositionVerlet()
     t0 = time.perf_counter()
-    ea.integrate(stepper, sim, t_end, steps, progress_bar=False)
+    with contextlib.redirect_stdout(io.StringIO()):  # integrate() prints the final time
+        ea.integrate(stepper, sim, t_end, steps, progress_bar=False)
     wall = time.perf_counter() - t0
     x = rod.position_collection.T[1:].copy()
 
