@@ -196,10 +196,12 @@ def sphere_collision(n_nodes: int = 21, steps: int = 40, dtype=jnp.float32) -> d
                 c1_violation_steps=int(np.sum(np.asarray(m.c1_obstacle_violations) > 0)))
 
 
-def random_arms(n_arms: int = 10, n_nodes: int = 21, steps: int = 100, seed: int = 0, dtype=jnp.float32) -> dict:
-    """n_arms arms in the default workspace with three spheres under uniform random actions held
-    for one control step each: no NaN / blow-up (error = number of flagged steps, bound 0), and the
-    constraint metrics summed; repeated with the same seed the trajectory is bit-identical."""
+def random_arms(n_arms: int = 10, n_nodes: int = 21, steps: int = 100, seed: int = 0, hold: int = 5,
+                dtype=jnp.float32) -> dict:
+    """n_arms arms in the default workspace with three spheres under uniform random actions, each
+    held for ``hold`` control steps: no NaN / blow-up (error = number of flagged steps, bound 0),
+    and the constraint metrics summed (max / min for extrema); repeated with the same seed the
+    trajectory is bit-identical."""
     p = physics.RodParams(n_arms=n_arms, n_nodes=n_nodes)
     ws = physics.default_workspace(p, dtype)
     state = physics.init_state(p, physics.default_bases(p, ws))
@@ -208,12 +210,13 @@ def random_arms(n_arms: int = 10, n_nodes: int = 21, steps: int = 100, seed: int
 
     @jax.jit
     def run(key):
-        def body(s, k):
+        def body(s, i):
+            k = jax.random.fold_in(key, i // hold)
             a = jax.random.uniform(k, (n_arms, p.action_size), dtype, -1.0, 1.0)
             s, m = physics.step(p, s, a, obst, ws)
             return s, m
 
-        return jax.lax.scan(body, state, jax.random.split(key, steps))
+        return jax.lax.scan(body, state, jnp.arange(steps))
 
     s1, m1 = run(jax.random.PRNGKey(seed))
     s2, m2 = run(jax.random.PRNGKey(seed))
@@ -269,6 +272,17 @@ def _passed(r: dict) -> bool:
     return bool(ok)
 
 
+def _finite(o):
+    """Replace non-finite floats (e.g. an infinite gap when nothing was near) by None for strict JSON."""
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, (float, np.floating)) and not np.isfinite(o):
+        return None
+    return o
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--cases", default=",".join(CASES))
@@ -285,7 +299,7 @@ def main(argv=None) -> int:
         r["pass"] = _passed(r) if r.get("error") is not None else None
         res[name] = r
     res["_meta"] = dict(jax=jax.__version__, devices=[str(d) for d in jax.devices()], dtype=str(jnp.dtype(dtype)))
-    print(json.dumps(res, default=float))
+    print(json.dumps(_finite(res), default=float))
     return 0
 
 
