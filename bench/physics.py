@@ -4,8 +4,8 @@ the same arms for the same simulated time as the peer (simulated seconds per wal
 
 Plain JAX (imports only jax, numpy and tamarl_jax.physics); PyElastica is optional.
 
-    python bench/physics.py --scenarios simple,medium,complex --batch-sizes 1,64,1024,4096,16384 \
-        --steps 10 --out bench_physics.json
+    python bench/physics.py --scenarios simple,medium,complex --batch-sizes 4096,16384,1024,64,1 \
+        --steps 10 --no-peer --budget-s 170 --out bench_physics.json
 """
 
 from __future__ import annotations
@@ -129,7 +129,10 @@ def main(argv=None) -> int:
     ap.add_argument("--peer-time", type=float, default=1.0, help="simulated seconds for PyElastica")
     ap.add_argument("--no-peer", action="store_true")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--budget-s", type=float, default=0.0,
+                    help="skip (and report) the remaining configurations once this many seconds have passed; 0: no limit")
     args = ap.parse_args(argv)
+    t_start = time.perf_counter()
 
     peer_ok = (not args.no_peer) and reference.available()
     meta = dict(jax=jax.__version__, backend=jax.default_backend(), devices=[str(d) for d in jax.devices()],
@@ -148,6 +151,10 @@ def main(argv=None) -> int:
         print(f"# {name}: {n_arms} arms x {p.n_nodes} nodes, {n_obst} spheres, {p.control_hz:g} Hz, "
               f"{p.n_substeps} substeps (dt {p.dt * 1e3:.3f} ms), contact every {p.n_contact_interval}")
         for b in [int(x) for x in args.batch_sizes.split(",")]:
+            if args.budget_s and time.perf_counter() - t_start > args.budget_s:
+                print(f"{name:8s} batch {b:6d}: skipped (time budget {args.budget_s:g} s spent)", flush=True)
+                info["runs"][b] = dict(skipped="time budget")
+                continue
             r = bench_jax(p, ws, bases, obst, b, args.steps)
             info["runs"][b] = r
             print(f"{name:8s} batch {b:6d}: {r['env_steps_per_s']:12.1f} env steps/s  "
@@ -155,8 +162,9 @@ def main(argv=None) -> int:
                   f"blowups {r['blowups']} overflow {r['contact_overflow']}", flush=True)
         if peer_ok:
             pe = bench_peer(p, n_arms, args.peer_time)
-            best = max(info["runs"].values(), key=lambda r: r["sim_s_per_wall_s"])
-            one = info["runs"].get(1)
+            done = [r for r in info["runs"].values() if "sim_s_per_wall_s" in r]
+            best = max(done, key=lambda r: r["sim_s_per_wall_s"]) if done else dict(sim_s_per_wall_s=float("nan"))
+            one = info["runs"].get(1) if "sim_s_per_wall_s" in info["runs"].get(1, {}) else None
             pe["ratio_best_batch"] = best["sim_s_per_wall_s"] / pe["sim_s_per_wall_s"]
             if one is not None:
                 pe["ratio_batch1"] = one["sim_s_per_wall_s"] / pe["sim_s_per_wall_s"]
