@@ -118,3 +118,11 @@ def test_small_product_paths_agree():
         finally:
             rod.SMALL_PRODUCTS = "auto"
     np.testing.assert_allclose(out["einsum"], out["reduce"], atol=1e-5)
+
+
+def test_zero_capacity_obstacles_rejected():
+    p = physics.RodParams(n_arms=1, n_nodes=6)
+    ws = physics.default_workspace(p)
+    s = physics.init_state(p, physics.default_bases(p, ws))
+    with pytest.raises(ValueError, match="Obstacles"):
+        physics.step(p, s, jnp.zeros((1, p.action_size)), physics.Obstacles.empty(0), ws)

@@ -78,6 +78,8 @@ def _check_inputs(p: RodParams, state: RodState, action, obst: Obstacles, ws: Wo
     chex.assert_shape(state.Q, (p.n_arms, p.n_elems, 3, 3))
     chex.assert_shape(action, (p.n_arms, p.action_size))
     chex.assert_rank(obst.center, 2)
+    if obst.center.shape[0] < 1:
+        raise ValueError("Obstacles must hold at least one (possibly inactive) sphere: use Obstacles.empty(1)")
     chex.assert_shape(ws.lo, (3,))
     chex.assert_shape(ws.hi, (3,))
 
