@@ -196,7 +196,7 @@ def sphere_collision(n_nodes: int = 21, steps: int = 40, dtype=jnp.float32) -> d
                 c1_violation_steps=int(np.sum(np.asarray(m.c1_obstacle_violations) > 0)))
 
 
-def random_arms(n_arms: int = 10, n_nodes: int = 21, steps: int = 100, seed: int = 0, hold: int = 5,
+def random_arms(n_arms: int = 10, n_nodes: int = 21, steps: int = 100, seed: int = 0, hold: int = 20,
                 dtype=jnp.float32) -> dict:
     """n_arms arms in the default workspace with three spheres under uniform random actions, each
     held for ``hold`` control steps: no NaN / blow-up (error = number of flagged steps, bound 0),
