@@ -54,7 +54,8 @@ class PhysicsMetrics:
 
 def measure(p: RodParams, x, v, kappa, l, base_pos, obst, ws, sub) -> PhysicsMetrics:
     """Assemble :class:`PhysicsMetrics` from the end-of-step state (x, v (N, M, 3), curvature kappa
-    (N, E-1, 3), element lengths l (N, E)) and the substep accumulators ``sub`` (dict)."""
+    (N, E, 3), Voronoi 0 at the base), element lengths l (N, E)) and the substep accumulators
+    ``sub`` (dict)."""
     d = jnp.sqrt(jnp.sum((x[:, :, None, :] - obst.center) ** 2, -1))
     c1o = jnp.sum((d < obst.radius + p.radius) & obst.active).astype(jnp.int32)
     outside = jnp.any((x < ws.lo) | (x > ws.hi), -1)
