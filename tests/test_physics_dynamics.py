@@ -7,14 +7,6 @@ from tamarl_jax import physics
 from tamarl_jax.physics import validate
 
 
-def test_gauss_linking_helper_on_linked_rings():
-    t = np.linspace(0, 2 * np.pi, 200)
-    a = np.stack([np.cos(t), np.sin(t), 0 * t], -1)
-    b = np.stack([1 + np.cos(t), 0 * t, np.sin(t)], -1)
-    assert abs(abs(validate.gauss_linking(a, b)) - 1.0) < 1e-6
-    assert abs(validate.gauss_linking(a, b + np.array([5.0, 0, 0]))) < 1e-3
-
-
 def test_energy_decays_monotonically_and_rod_comes_to_rest():
     r = validate.energy_decay(n_nodes=11, steps=140)
     assert r["error"] < 1e-3, r

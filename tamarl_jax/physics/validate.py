@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tamarl_jax import physics
+from tamarl_jax.topology import linking_number
 from tamarl_jax.physics import reference
 
 
@@ -124,25 +125,11 @@ def refinement(sizes=(11, 21, 41), dtype=jnp.float32) -> dict:
                 arc_err=ea)
 
 
-def _tri_solid_angle(a, b, c):
-    la, lb, lc = (np.linalg.norm(v, axis=-1) for v in (a, b, c))
-    num = np.einsum("...i,...i", a, np.cross(b, c))
-    den = la * lb * lc + np.einsum("...i,...i", a, b) * lc + np.einsum("...i,...i", a, c) * lb + np.einsum(
-        "...i,...i", b, c) * la
-    return 2.0 * np.arctan2(num, den)
-
-
 def gauss_linking(x, y) -> float:
-    """Open-chain Gauss linking integral of polylines x (n, 3), y (m, 3), exact per segment pair (the
-    signed solid angle of the spherical quadrilateral of the pair, two-atan2 form). Private helper:
-    the shared one lives in tamarl_jax.topology."""
-    x = np.asarray(x, np.float64)
-    y = np.asarray(y, np.float64)
-    p1, p2 = x[:-1, None], x[1:, None]
-    p3, p4 = y[None, :-1], y[None, 1:]
-    r13, r14, r23, r24 = p3 - p1, p4 - p1, p3 - p2, p4 - p2
-    om = _tri_solid_angle(r13, r14, r24) + _tri_solid_angle(r13, r24, r23)
-    return float(np.sum(om) / (4 * np.pi))
+    """Open-chain Gauss linking number of polylines x (n, 3), y (m, 3), exact per segment pair in
+    float64 (tamarl_jax.topology.linking_number)."""
+    with jax.enable_x64(True):
+        return float(linking_number(jnp.asarray(x, jnp.float64), jnp.asarray(y, jnp.float64)))
 
 
 def _run(p, state, act, obst, ws, steps):

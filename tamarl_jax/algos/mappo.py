@@ -1,0 +1,388 @@
+"""MAPPO and TA-MAPPO for the arm agents as one jit/vmap-able program (PureJaxRL style).
+
+One update = a ``lax.scan`` rollout of ``rollout_len`` steps of ``num_envs`` auto-resetting
+environments, GAE with a per-step discount, then ``epochs`` passes of clipped-PPO minibatch
+steps (``lax.scan``) over all T * E * N agent-transitions. ``Trainer.train_chunk(state, n)``
+scans ``n`` updates; ``Trainer.train(key)`` = init + ``num_updates`` updates, so
+``jax.jit(jax.vmap(trainer.train))(keys)`` trains several seeds in one program.
+
+Design: a shared actor over local observations (they carry the arm one-hot); a tanh-squashed
+diagonal Gaussian (``networks``); a per-agent centralised critic V(global_state, one-hot_j)
+trained on arm j's own reward, with targets normalised by a running ``ValueNorm``. Episodes
+ending at the time window are truncations, not terminations: the value of the final
+(pre-reset) global state is added to the last reward as gamma * V(s_T) before GAE cuts the
+trace. TA-MAPPO = the env's topology state and reward switched on and the dynamic discount of
+eq. 28 (gamma_t from the topology status of s_t); MAPPO = both off, fixed gamma.
+
+Extension points (``Hooks``): ``action_filter(actions, env_state) -> actions`` is applied to
+the squashed actions before the env step (a safety layer: the log-probability stays that of the
+policy's proposal); ``aux_loss(params, minibatch) -> scalar`` is added to the PPO loss, with
+``aux_params`` (any pytree) optimised jointly as ``params["aux"]`` (an auxiliary topology-risk
+head can read ``Transition.status``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from tamarl_jax.algos import networks as nets
+from tamarl_jax.algos.gae import gae
+from tamarl_jax.algos.value_norm import ValueNorm
+from tamarl_jax.envs.wrappers import AutoResetWrapper
+from tamarl_jax.topology import dynamic_discount
+
+ALGOS = {
+    "mappo": {"topology_state": False, "topology_reward": False, "dynamic_discount": False},
+    "ta_mappo": {"topology_state": True, "topology_reward": True, "dynamic_discount": True},
+}
+
+
+class ConfigError(ValueError):
+    """A training configuration field is out of range; the message names the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MAPPOConfig:
+    """Static training configuration; defaults follow Table 3 (lr 1e-4, gamma 0.99, GAE lambda
+    0.95, clip 0.10, minibatch 128 agent-transitions).
+
+    scenario / env_overrides: the environment (``make_env(scenario, **env_overrides)``); the
+    topology switches below override ``env_overrides["topology"]``. num_envs: parallel envs per
+    seed. rollout_len: env steps per update. num_updates: updates of ``train``. epochs: PPO
+    passes per update. minibatch_size: agent-transitions per minibatch (must divide
+    rollout_len * num_envs * n_arms). vf_coef / ent_coef: value and entropy loss weights.
+    value_clip: clip range of the value update in normalised units (0 disables). max_grad_norm:
+    global gradient-norm clip. hidden: MLP widths of actor and critic. init_log_std: initial
+    policy log standard deviation. value_norm_beta: decay of the ValueNorm moments.
+    """
+
+    algo: str = "ta_mappo"
+    scenario: str = "simple"
+    env_overrides: dict = dataclasses.field(default_factory=dict)
+    topology_state: bool = True
+    topology_reward: bool = True
+    dynamic_discount: bool = True
+    num_envs: int = 8
+    rollout_len: int = 32
+    num_updates: int = 100
+    epochs: int = 4
+    minibatch_size: int = 128
+    lr: float = 1e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.10
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    value_clip: float = 0.2
+    max_grad_norm: float = 0.5
+    hidden: tuple = (128, 128)
+    init_log_std: float = -0.5
+    value_norm_beta: float = 0.999
+
+    @staticmethod
+    def for_algo(algo: str, **fields) -> "MAPPOConfig":
+        """Config with the topology switches of ``algo`` ("mappo" or "ta_mappo") and ``fields``."""
+        if algo not in ALGOS:
+            raise ConfigError(f"algo must be one of {sorted(ALGOS)}, got {algo!r}")
+        return MAPPOConfig(algo=algo, **{**ALGOS[algo], **fields}).validate()
+
+    def validate(self) -> "MAPPOConfig":
+        """Self after checking every field; raises ConfigError naming the first bad field."""
+        def need(ok, field, allowed):
+            if not ok:
+                raise ConfigError(f"mappo.{field} must be {allowed}, got {getattr(self, field)!r}")
+
+        def is_int(v):
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        def is_num(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        need(self.algo in ALGOS, "algo", f"one of {sorted(ALGOS)}")
+        need(isinstance(self.scenario, str) and bool(self.scenario), "scenario", "a scenario name or YAML path")
+        need(isinstance(self.env_overrides, dict), "env_overrides", "a mapping of env config overrides")
+        for f in ("topology_state", "topology_reward", "dynamic_discount"):
+            need(isinstance(getattr(self, f), bool), f, "true or false")
+        for f in ("num_envs", "rollout_len", "num_updates", "epochs", "minibatch_size"):
+            need(is_int(getattr(self, f)) and getattr(self, f) >= 1, f, "an integer >= 1")
+        need(is_num(self.lr) and self.lr > 0, "lr", "> 0")
+        need(is_num(self.gamma) and 0 < self.gamma <= 1, "gamma", "in (0, 1]")
+        need(is_num(self.gae_lambda) and 0 <= self.gae_lambda <= 1, "gae_lambda", "in [0, 1]")
+        need(is_num(self.clip_eps) and 0 < self.clip_eps < 1, "clip_eps", "in (0, 1)")
+        for f in ("vf_coef", "ent_coef", "value_clip", "max_grad_norm"):
+            need(is_num(getattr(self, f)) and getattr(self, f) >= 0, f, ">= 0")
+        need(isinstance(self.hidden, tuple) and len(self.hidden) >= 1 and all(is_int(h) and h >= 1 for h in self.hidden),
+             "hidden", "a non-empty tuple of positive integers")
+        need(is_num(self.init_log_std) and -10 < self.init_log_std < 2, "init_log_std", "in (-10, 2)")
+        need(is_num(self.value_norm_beta) and 0 < self.value_norm_beta < 1, "value_norm_beta", "in (0, 1)")
+        return self
+
+    def check_batch(self, n_arms: int) -> int:
+        """Number of minibatches per epoch; raises when minibatch_size does not divide the batch."""
+        batch = self.rollout_len * self.num_envs * n_arms
+        if batch % self.minibatch_size:
+            raise ConfigError(f"mappo.minibatch_size must divide rollout_len * num_envs * n_arms = {batch}, "
+                              f"got {self.minibatch_size}")
+        return batch // self.minibatch_size
+
+
+def make_env_for(config: MAPPOConfig):
+    """The environment of ``config`` with its topology switches applied."""
+    from tamarl_jax.envs import make_env
+
+    ov = dict(config.env_overrides)
+    ov["topology"] = {**(ov.get("topology") or {}), "aware": config.topology_state, "reward": config.topology_reward}
+    return make_env(config.scenario, **ov)
+
+
+@dataclasses.dataclass(frozen=True)
+class Hooks:
+    """Optional extension points; see the module docstring."""
+
+    action_filter: Optional[Callable[[jax.Array, Any], jax.Array]] = None
+    aux_loss: Optional[Callable[[dict, "Transition"], jax.Array]] = None
+    aux_params: Any = None
+
+
+@struct.dataclass
+class Transition:
+    """One rollout step of E envs and N arms (leading axes (T, E) once stacked).
+
+    obs (E, N, O), global_state (E, G), u (E, N, A) pre-squash action, log_prob (E, N), value
+    (E, N) denormalised V(s_t), reward (E, N), done (E,), gamma (E,) discount of the step,
+    bootstrap (E, N) gamma * V(final pre-reset state) on truncated steps (else 0), status (E,)
+    topology status of s_t.
+    """
+
+    obs: jax.Array
+    global_state: jax.Array
+    u: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    gamma: jax.Array
+    bootstrap: jax.Array
+    status: jax.Array
+
+
+@struct.dataclass
+class Batch:
+    """Flat agent-transitions for the PPO epochs (leading axis B = T * E * N)."""
+
+    obs: jax.Array
+    global_state: jax.Array
+    agent_id: jax.Array
+    u: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    advantage: jax.Array
+    target: jax.Array
+    status: jax.Array
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a training run carries between updates (one seed; vmapped for several)."""
+
+    params: dict
+    opt_state: Any
+    value_norm: ValueNorm
+    env_state: Any
+    key: jax.Array
+    update: jax.Array
+    env_steps: jax.Array
+
+
+EPISODE_KEYS = ("episode_return", "episode_return_eval", "completion_rate", "episode_entangled", "idle_rate",
+                "c1_violations", "c2_limited", "c3_violations")
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The jit/vmap-able functions of one configuration.
+
+    init(key) -> TrainState; train_chunk(state, n) -> (state, metrics of n updates stacked on a
+    leading axis); train(key) -> (final state, metrics of num_updates updates); act(params,
+    obs, key, deterministic) -> actions (..., A).
+    """
+
+    config: MAPPOConfig
+    env: Any
+    init: Callable
+    train_chunk: Callable
+    train: Callable
+    act: Callable
+
+
+def _optimizer(cfg: MAPPOConfig) -> optax.GradientTransformation:
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr, eps=1e-5))
+
+
+def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, vn: ValueNorm,
+             mb: Batch, aux_loss=None) -> tuple[jax.Array, dict]:
+    """Clipped PPO objective + clipped value loss (normalised units) - entropy bonus (+ aux)."""
+    mean, log_std = actor.apply(params["actor"], mb.obs)
+    logp = nets.squashed_log_prob(mean, log_std, mb.u)
+    log_ratio = logp - mb.log_prob
+    ratio = jnp.exp(log_ratio)
+    adv = (mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8)
+    pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv))
+    v = critic.apply(params["critic"], mb.global_state, mb.agent_id)
+    tgt = vn.normalize(mb.target)
+    v_err = jnp.square(v - tgt)
+    if cfg.value_clip > 0:
+        v_old = vn.normalize(mb.value)
+        v_clipped = v_old + jnp.clip(v - v_old, -cfg.value_clip, cfg.value_clip)
+        v_err = jnp.maximum(v_err, jnp.square(v_clipped - tgt))
+    v_loss = 0.5 * jnp.mean(v_err)
+    ent = jnp.mean(nets.base_entropy(mean, log_std))
+    total = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
+    aux = jnp.zeros(())
+    if aux_loss is not None:
+        aux = aux_loss(params, mb)
+        total = total + aux
+    info = {"pg_loss": pg, "value_loss": v_loss, "entropy": ent, "aux_loss": aux,
+            "approx_kl": jnp.mean((ratio - 1) - log_ratio),
+            "clip_frac": jnp.mean((jnp.abs(ratio - 1) > cfg.clip_eps).astype(jnp.float32))}
+    return total, info
+
+
+def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: optax.GradientTransformation,
+               params: dict, opt_state, vn: ValueNorm, batch: Batch, key: jax.Array, aux_loss=None):
+    """``epochs`` shuffled passes of minibatch Adam steps on ``batch``; returns (params,
+    opt_state, metrics averaged over all minibatch steps). ``vn`` must already include the
+    batch's targets."""
+    b = batch.u.shape[0]
+    n_mb = b // cfg.minibatch_size
+
+    def mb_step(carry, mb):
+        p, o = carry
+        (loss, info), g = jax.value_and_grad(ppo_loss, has_aux=True)(p, cfg, actor, critic, vn, mb, aux_loss)
+        upd, o = tx.update(g, o, p)
+        p = optax.apply_updates(p, upd)
+        return (p, o), {**info, "loss": loss, "grad_norm": optax.tree.norm(g)}
+
+    def epoch(carry, k):
+        perm = jax.random.permutation(k, b)
+        mbs = jax.tree.map(lambda x: x[perm].reshape((n_mb, cfg.minibatch_size) + x.shape[1:]), batch)
+        return jax.lax.scan(mb_step, carry, mbs)
+
+    (params, opt_state), info = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, cfg.epochs))
+    return params, opt_state, jax.tree.map(jnp.mean, info)
+
+
+def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer:
+    """Build the training functions of ``config`` (``env`` defaults to ``make_env_for(config)``)."""
+    cfg = config.validate()
+    env = make_env_for(cfg) if env is None else env
+    n, a_size = env.n_arms, env.action_size
+    cfg.check_batch(n)
+    actor = nets.Actor(a_size, hidden=cfg.hidden, init_log_std=cfg.init_log_std)
+    critic = nets.Critic(hidden=cfg.hidden)
+    tx = _optimizer(cfg)
+    auto = AutoResetWrapper(env)
+    eye = jnp.eye(n, dtype=jnp.float32)
+    topo_cfg = getattr(env, "topo_cfg", None)
+
+    def env_step(s, act):
+        """Auto-resetting step of one env that also returns the pre-reset global state."""
+        em = s.info["episode_metrics"]
+        nxt = env.step(s, act)
+        return auto._maybe_reset(nxt, em), nxt.info["global_state"]
+
+    v_reset = jax.vmap(auto.reset)
+    v_step = jax.vmap(env_step)
+
+    def values(params, vn, gs):
+        ids = jnp.broadcast_to(eye, gs.shape[:-1] + (n, n))
+        g = jnp.broadcast_to(gs[..., None, :], gs.shape[:-1] + (n, gs.shape[-1]))
+        return vn.denormalize(critic.apply(params["critic"], g, ids))
+
+    def init(key: jax.Array) -> TrainState:
+        k_a, k_c, k_env, key = jax.random.split(key, 4)
+        obs = jnp.zeros((1, env.observation_size), jnp.float32)
+        gs = jnp.zeros((1, env.global_state_size), jnp.float32)
+        params = {"actor": actor.init(k_a, obs), "critic": critic.init(k_c, gs, eye[:1])}
+        if hooks.aux_params is not None:
+            params["aux"] = hooks.aux_params
+        es = v_reset(jax.random.split(k_env, cfg.num_envs))
+        return TrainState(params=params, opt_state=tx.init(params), value_norm=ValueNorm.init(cfg.value_norm_beta),
+                          env_state=es, key=key, update=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
+
+    def rollout_step(carry, _):
+        params, vn, s, key = carry
+        key, k = jax.random.split(key)
+        mean, log_std = actor.apply(params["actor"], s.obs)
+        u, act, logp = nets.sample_squashed(k, mean, log_std)
+        if hooks.action_filter is not None:
+            act = hooks.action_filter(act, s)
+        gs = s.info["global_state"]
+        v = values(params, vn, gs)
+        status = s.pipeline_state.topo.status
+        if cfg.dynamic_discount:
+            gamma = dynamic_discount(status, topo_cfg)
+        else:
+            gamma = jnp.full(status.shape, cfg.gamma, jnp.float32)
+        s2, final_gs = v_step(s, act)
+        trunc = s2.info["truncated"]
+        boot = (gamma * trunc)[:, None] * values(params, vn, final_gs)
+        tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, reward=s2.info["arm_rewards"],
+                        done=s2.done, gamma=gamma, bootstrap=boot, status=status)
+        ep_done = s2.info["episode_done"]
+        ep = {k_: jnp.sum(ep_done * s2.info["episode_metrics"][k_]) for k_ in EPISODE_KEYS}
+        ep["episode_entangle_events"] = jnp.sum(ep_done * s2.info["episode_metrics"]["episode_entangle_events"])
+        ep["episodes"] = jnp.sum(ep_done)
+        ep["step_reward"] = jnp.mean(s2.info["arm_rewards"])
+        return (params, vn, s2, key), (tr, ep)
+
+    def update(ts: TrainState, _):
+        (params, vn, es, key), (traj, ep) = jax.lax.scan(
+            rollout_step, (ts.params, ts.value_norm, ts.env_state, ts.key), None, cfg.rollout_len)
+        last_v = values(params, vn, es.info["global_state"])
+        bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))
+        adv, ret = gae(traj.reward + traj.bootstrap, traj.value, bt(traj.done), bt(traj.gamma), last_v, cfg.gae_lambda)
+        vn = vn.update(ret)
+        t, e = cfg.rollout_len, cfg.num_envs
+        ids = jnp.broadcast_to(eye, (t, e, n, n))
+        gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
+        flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
+        batch = Batch(obs=flat(traj.obs), global_state=flat(gs), agent_id=flat(ids), u=flat(traj.u),
+                      log_prob=flat(traj.log_prob), value=flat(traj.value), advantage=flat(adv), target=flat(ret),
+                      status=flat(bt(traj.status)))
+        key, k = jax.random.split(key)
+        params, opt_state, info = ppo_update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k,
+                                             hooks.aux_loss)
+        sums = jax.tree.map(jnp.sum, ep)
+        count = sums.pop("episodes")
+        step_reward = jnp.mean(ep["step_reward"])
+        sums.pop("step_reward")
+        nan = jnp.float32(jnp.nan)
+        metrics = {k_: jnp.where(count > 0, v_ / jnp.maximum(count, 1), nan) for k_, v_ in sums.items()}
+        steps = ts.env_steps + t * e
+        metrics.update(info, episodes=count, step_reward=step_reward, env_steps=steps, update=ts.update + 1,
+                       value_mean=vn.stats()[0], value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]))
+        ts = ts.replace(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,
+                        update=ts.update + 1, env_steps=steps)
+        return ts, metrics
+
+    def train_chunk(ts: TrainState, n_updates: int):
+        return jax.lax.scan(update, ts, None, n_updates)
+
+    def train(key: jax.Array):
+        return train_chunk(init(key), cfg.num_updates)
+
+    def act(params, obs, key=None, deterministic: bool = True):
+        mean, log_std = actor.apply(params["actor"], obs)
+        if deterministic or key is None:
+            return jnp.tanh(mean)
+        return nets.sample_squashed(key, mean, log_std)[1]
+
+    return Trainer(config=cfg, env=env, init=init, train_chunk=train_chunk, train=train, act=act)

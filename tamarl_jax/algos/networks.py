@@ -1,0 +1,72 @@
+"""Actor and critic networks and the tanh-squashed Gaussian policy.
+
+The actor is shared by all arms (the arm one-hot is part of the local observation). It outputs
+the mean of a diagonal Gaussian over a pre-squash action u; the executed action is tanh(u) in
+(-1, 1)^A. Log-probabilities are evaluated at the stored u, so no atanh of a saturated action is
+ever taken: log pi(a) = log N(u; mu, sigma) - sum_i log(1 - tanh(u_i)^2).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import distrax
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _dense(n: int, scale: float) -> nn.Dense:
+    return nn.Dense(n, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros)
+
+
+class Actor(nn.Module):
+    """obs (..., O) -> (mean (..., A), log_std (A,)); state-independent log standard deviation."""
+
+    action_size: int
+    hidden: Sequence[int] = (128, 128)
+    init_log_std: float = -0.5
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        x = obs
+        for h in self.hidden:
+            x = nn.tanh(_dense(h, np.sqrt(2))(x))
+        mean = _dense(self.action_size, 0.01)(x)
+        log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_size,))
+        return mean, log_std
+
+
+class Critic(nn.Module):
+    """Centralised critic: (global state (..., G), agent one-hot (..., N)) -> normalised V (...)."""
+
+    hidden: Sequence[int] = (128, 128)
+
+    @nn.compact
+    def __call__(self, global_state: jax.Array, agent_id: jax.Array) -> jax.Array:
+        x = jnp.concatenate([global_state, agent_id], axis=-1)
+        for h in self.hidden:
+            x = nn.tanh(_dense(h, np.sqrt(2))(x))
+        return _dense(1, 1.0)(x)[..., 0]
+
+
+def base_dist(mean: jax.Array, log_std: jax.Array) -> distrax.Normal:
+    return distrax.Normal(mean, jnp.exp(jnp.broadcast_to(log_std, mean.shape)))
+
+
+def squashed_log_prob(mean: jax.Array, log_std: jax.Array, u: jax.Array) -> jax.Array:
+    """log density of a = tanh(u) under the squashed Gaussian, summed over the last axis."""
+    lp = base_dist(mean, log_std).log_prob(u)
+    return jnp.sum(lp - distrax.Tanh().forward_log_det_jacobian(u), axis=-1)
+
+
+def sample_squashed(key: jax.Array, mean: jax.Array, log_std: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(u, a = tanh(u), log pi(a)) for one draw per leading index."""
+    u = base_dist(mean, log_std).sample(seed=key)
+    return u, jnp.tanh(u), squashed_log_prob(mean, log_std, u)
+
+
+def base_entropy(mean: jax.Array, log_std: jax.Array) -> jax.Array:
+    """Entropy of the pre-squash Gaussian summed over the action axis (the entropy bonus)."""
+    return jnp.sum(base_dist(mean, log_std).entropy(), axis=-1)

@@ -1,0 +1,78 @@
+"""Command line: ``tamarl train`` and ``tamarl eval`` (also ``python -m tamarl_jax.cli``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+ALGOS = ("mappo", "ta_mappo")
+
+
+def _positive(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {text!r}")
+        return v
+    return parse
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tamarl", description="Train and evaluate MAPPO / TA-MAPPO on the soft-arm env.")
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train several seeds under vmap, checkpointing between chunks")
+    t.add_argument("--config", required=True, help="training YAML, e.g. configs/train_simple.yaml")
+    t.add_argument("--algo", choices=ALGOS, help="override the config's algo")
+    t.add_argument("--seeds", type=_positive("--seeds"), help="number of seeds trained together")
+    t.add_argument("--steps", type=_positive("--steps"),
+                   help="env steps per seed; sets num_updates = ceil(steps / (num_envs * rollout_len))")
+    t.add_argument("--out", default="runs/train", help="output directory (default runs/train)")
+    t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    e = sub.add_parser("eval", help="evaluate the latest checkpoint of a run on the fixed evaluation layouts")
+    e.add_argument("--checkpoint", required=True, help="run directory (or its checkpoints/ folder)")
+    e.add_argument("--episodes", type=_positive("--episodes"), help="evaluation layouts (default: the run's)")
+    e.add_argument("--seed", type=int, help="evaluation layout seed (default: the run's)")
+    e.add_argument("--out", help="write the evaluation JSON here")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    from tamarl_jax.train.config import TrainConfigError, load_config
+
+    try:
+        if args.command == "train":
+            import dataclasses
+
+            from tamarl_jax.train.runner import run_training
+
+            mcfg, rcfg = load_config(args.config, algo=args.algo, seeds=args.seeds)
+            if args.steps is not None:
+                per = mcfg.num_envs * mcfg.rollout_len
+                mcfg = dataclasses.replace(mcfg, num_updates=max(1, math.ceil(args.steps / per))).validate()
+            run_training(mcfg, rcfg, args.out, resume=args.resume, log=lambda s: print(s, flush=True))
+        else:
+            from tamarl_jax.train.runner import evaluate_checkpoint
+
+            res = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, log=lambda s: print(s, flush=True))
+            if args.out:
+                os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+                with open(args.out, "w") as f:
+                    json.dump(res, f, indent=2)
+    except (TrainConfigError, FileNotFoundError) as e:
+        print(f"tamarl {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"tamarl {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

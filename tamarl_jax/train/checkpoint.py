@@ -1,0 +1,54 @@
+"""Orbax checkpoints of a (seed-batched) TrainState with its JSON metadata.
+
+Each checkpoint is one orbax step directory (written to a temporary name and renamed on
+completion, so a killed run never leaves a partial checkpoint as the latest) holding the state
+pytree (params, optimiser state, value norm, env states, PRNG keys, update counters) and a JSON
+item (config, update index, metric history).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+
+def manager(directory: str, keep: int = 2) -> ocp.CheckpointManager:
+    opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, enable_async_checkpointing=False)
+    return ocp.CheckpointManager(os.path.abspath(directory), options=opts, item_names=("state", "meta"))
+
+
+def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
+    """Write checkpoint ``step`` and wait until it is complete on disk."""
+    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta)))
+    mgr.wait_until_finished()
+
+
+def latest_step(directory: str) -> int | None:
+    if not os.path.isdir(directory):
+        return None
+    return manager(directory).latest_step()
+
+
+def restore_meta(directory: str, step: int | None = None) -> dict:
+    """The JSON metadata of checkpoint ``step`` (default: the latest)."""
+    mgr = manager(directory)
+    step = mgr.latest_step() if step is None else step
+    if step is None:
+        raise FileNotFoundError(f"no checkpoint in {directory}")
+    return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+
+
+def restore(directory: str, like: Any, step: int | None = None) -> tuple[Any, dict, int]:
+    """(state, meta, step) of checkpoint ``step`` (default: the latest); ``like`` is a state
+    (or its ``jax.eval_shape``) giving the tree structure, shapes and dtypes."""
+    mgr = manager(directory)
+    step = mgr.latest_step() if step is None else step
+    if step is None:
+        raise FileNotFoundError(f"no checkpoint in {directory}")
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), like)
+    out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                     meta=ocp.args.JsonRestore()))
+    return out["state"], out["meta"], step

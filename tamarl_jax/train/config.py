@@ -1,0 +1,122 @@
+"""Training-run configuration: a YAML file with ``algo``, ``scenario``, ``env`` (env config
+overrides), ``mappo`` (``MAPPOConfig`` fields) and ``run`` (``RunConfig`` fields) sections."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any
+
+import yaml
+
+from tamarl_jax.algos.mappo import ALGOS, ConfigError, MAPPOConfig
+
+
+class TrainConfigError(ConfigError):
+    """A training config file or argument is invalid; the message names the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Driver settings. seeds: independent runs trained together under vmap. seed: base PRNG
+    seed (run i uses fold_in(PRNGKey(seed), i)). chunk_updates: updates per jitted chunk (the
+    checkpoint and progress granularity). eval_every: evaluate every this many updates (a
+    multiple of chunk_updates; 0 = only at the end). eval_episodes / eval_seed: the fixed
+    evaluation layouts. gif: write a rollout GIF of seed 0 after the final evaluation.
+    gif_frames: at most this many frames. keep_checkpoints: checkpoints kept on disk."""
+
+    seeds: int = 2
+    seed: int = 0
+    chunk_updates: int = 10
+    eval_every: int = 0
+    eval_episodes: int = 8
+    eval_seed: int = 12345
+    gif: bool = True
+    gif_frames: int = 40
+    keep_checkpoints: int = 2
+
+    def validate(self) -> "RunConfig":
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "gif":
+                if not isinstance(v, bool):
+                    raise TrainConfigError(f"run.gif must be true or false, got {v!r}")
+                continue
+            lo = 0 if f.name in ("seed", "eval_every", "eval_seed") else 1
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                raise TrainConfigError(f"run.{f.name} must be an integer >= {lo}, got {v!r}")
+        if self.eval_every % self.chunk_updates:
+            raise TrainConfigError(f"run.eval_every must be a multiple of run.chunk_updates = {self.chunk_updates}, "
+                                   f"got {self.eval_every}")
+        return self
+
+
+TOP_KEYS = ("algo", "scenario", "env", "mappo", "run")
+
+
+def _fields(section: str, data: Any, cls) -> dict:
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise TrainConfigError(f"{section} must be a mapping, got {type(data).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            raise TrainConfigError(f"unknown field {section}.{k}; allowed: {sorted(names)}")
+    out = dict(data)
+    if "hidden" in out and isinstance(out["hidden"], list):
+        out["hidden"] = tuple(out["hidden"])
+    return out
+
+
+def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, updates: int | None = None
+              ) -> tuple[MAPPOConfig, RunConfig]:
+    """(MAPPOConfig, RunConfig) from a parsed config mapping and command-line overrides."""
+    if not isinstance(data, dict):
+        raise TrainConfigError(f"config top level must be a mapping, got {type(data).__name__}")
+    for k in data:
+        if k not in TOP_KEYS:
+            raise TrainConfigError(f"unknown top-level field {k!r}; allowed: {list(TOP_KEYS)}")
+    algo = algo or data.get("algo", "ta_mappo")
+    if algo not in ALGOS:
+        raise TrainConfigError(f"algo must be one of {sorted(ALGOS)}, got {algo!r}")
+    env = data.get("env") or {}
+    if not isinstance(env, dict):
+        raise TrainConfigError(f"env must be a mapping of env config overrides, got {type(env).__name__}")
+    mappo = _fields("mappo", data.get("mappo"), MAPPOConfig)
+    for k in ("algo", "scenario", "env_overrides"):
+        if k in mappo:
+            raise TrainConfigError(f"mappo.{k} is set at the top level ({'env' if k == 'env_overrides' else k}:)")
+    if updates is not None:
+        mappo["num_updates"] = updates
+    run = _fields("run", data.get("run"), RunConfig)
+    if seeds is not None:
+        run["seeds"] = seeds
+    try:
+        mcfg = MAPPOConfig.for_algo(algo, scenario=data.get("scenario", "simple"), env_overrides=env, **mappo)
+        rcfg = RunConfig(**run).validate()
+    except ConfigError as e:
+        raise TrainConfigError(str(e)) from None
+    except TypeError as e:
+        raise TrainConfigError(f"bad config value: {e}") from None
+    return mcfg, rcfg
+
+
+def load_config(path: str, **overrides) -> tuple[MAPPOConfig, RunConfig]:
+    """Parse and validate a training YAML; ``overrides`` as in ``from_dict``."""
+    if not os.path.exists(path):
+        raise TrainConfigError(f"config file not found: {path}")
+    with open(path) as f:
+        try:
+            data = yaml.safe_load(f) or {}
+        except yaml.YAMLError as e:
+            raise TrainConfigError(f"{path}: not valid YAML: {e}") from None
+    return from_dict(data, **overrides)
+
+
+def to_dict(mcfg: MAPPOConfig, rcfg: RunConfig) -> dict:
+    """The config mapping that ``from_dict`` turns back into (mcfg, rcfg)."""
+    m = dataclasses.asdict(mcfg)
+    algo, scenario, env = m.pop("algo"), m.pop("scenario"), m.pop("env_overrides")
+    m["hidden"] = list(m["hidden"])
+    return {"algo": algo, "scenario": scenario, "env": env, "mappo": m, "run": dataclasses.asdict(rcfg)}

@@ -1,0 +1,71 @@
+"""Deterministic evaluation of trained policies on a fixed, seeded set of layouts (SPEC section 7)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tamarl_jax.envs import eval_layouts
+
+EVAL_KEYS = ("completion_rate", "episode_entangled", "episode_entangle_events", "idle_rate", "episode_return",
+             "episode_return_eval", "c1_violations", "c2_limited", "c3_violations", "nan")
+
+
+def make_evaluator(trainer, n_episodes: int, seed: int):
+    """jitted f(params batched over seeds) -> (metrics {key: (S, n_episodes)}, stacked
+    pipeline states (T, ...) of seed 0 on layout 0). Each episode runs the mean action
+    tanh(mu) from ``env.reset_to(layout_i)`` for ``max_episode_steps`` steps; its metrics are
+    those of the step where ``done`` first became 1."""
+    env = trainer.env
+    layouts = eval_layouts(env, n_episodes, seed)
+    keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
+
+    def episode(params, layout, key):
+        s = env.reset_to(layout, key)
+        final = {k: s.metrics[k] for k in EVAL_KEYS}
+
+        def step(carry, _):
+            s, final, seen = carry
+            s2 = env.step(s, trainer.act(params, s.obs))
+            first = (s2.done > 0) & ~seen
+            final = {k: jnp.where(first, s2.metrics[k], v) for k, v in final.items()}
+            return (s2, final, seen | (s2.done > 0)), s2.pipeline_state
+
+        (_, final, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool)), None, env.max_episode_steps)
+        return final, traj
+
+    def evaluate(params_b):
+        per_seed = jax.vmap(lambda p: jax.vmap(lambda l, k: episode(p, l, k)[0])(layouts, keys))(params_b)
+        p0 = jax.tree.map(lambda x: x[0], params_b)
+        l0 = jax.tree.map(lambda x: x[0], layouts)
+        return per_seed, episode(p0, l0, keys[0])[1]
+
+    return jax.jit(evaluate)
+
+
+def summarize(per_seed: dict) -> dict:
+    """Per-seed SPEC metrics (lists over seeds): entanglement_rate (% episodes with an
+    entanglement event), completion_rate / idle_rate (%), eval_reward (mean episode_return_eval),
+    constraint violation counts per episode, nan_rate (% episodes)."""
+    m = {k: np.asarray(v, np.float64) for k, v in per_seed.items()}
+    out = {
+        "entanglement_rate": 100 * m["episode_entangled"].mean(1),
+        "entangle_events": m["episode_entangle_events"].mean(1),
+        "completion_rate": 100 * m["completion_rate"].mean(1),
+        "idle_rate": 100 * m["idle_rate"].mean(1),
+        "eval_reward": m["episode_return_eval"].mean(1),
+        "train_reward": m["episode_return"].mean(1),
+        "c1_violations": m["c1_violations"].mean(1),
+        "c2_limited": m["c2_limited"].mean(1),
+        "c3_violations": m["c3_violations"].mean(1),
+        "nan_rate": 100 * m["nan"].mean(1),
+    }
+    return {k: [float(x) for x in v] for k, v in out.items()}
+
+
+def unstack(traj, every: int = 1) -> list:
+    """List of unbatched states from a time-stacked pytree (every ``every``-th step)."""
+    n = jax.tree.leaves(traj)[0].shape[0]
+    host = jax.device_get(traj)
+    return [jax.tree.map(lambda x: x[i], host) for i in range(0, n, every)]

@@ -1,0 +1,194 @@
+"""The training driver: jitted, seed-vmapped chunks of updates in a Python loop that logs,
+evaluates and checkpoints between chunks, so a resumed run replays exactly the same program."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+
+from tamarl_jax.algos.mappo import MAPPOConfig, Trainer, make_train
+from tamarl_jax.train import checkpoint as ckpt
+from tamarl_jax.train import plots
+from tamarl_jax.train.config import RunConfig, TrainConfigError, from_dict, to_dict
+from tamarl_jax.train.evaluate import make_evaluator, summarize, unstack
+
+LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return_eval", "completion_rate",
+            "episode_entangled", "idle_rate", "step_reward", "loss", "pg_loss", "value_loss", "entropy", "approx_kl",
+            "clip_frac", "grad_norm", "log_std")
+
+
+@dataclasses.dataclass
+class Built:
+    """Compiled-once functions of one config: init over a (S, 2) key batch and chunks of n
+    updates over a seed-batched state (``chunk(n)``, cached per n)."""
+
+    trainer: Trainer
+    init: Callable
+    chunks: dict
+
+    def chunk(self, n: int) -> Callable:
+        if n not in self.chunks:
+            self.chunks[n] = jax.jit(jax.vmap(lambda ts: self.trainer.train_chunk(ts, n)))
+        return self.chunks[n]
+
+
+_BUILT: dict[str, Built] = {}
+_EVALUATORS: dict[tuple, Callable] = {}
+
+
+def _key(mcfg: MAPPOConfig) -> str:
+    """Identity of the compiled program: every field except num_updates (chunks do not use it)."""
+    d = dataclasses.asdict(mcfg)
+    d.pop("num_updates")
+    return json.dumps(d, sort_keys=True, default=str)
+
+
+def build(mcfg: MAPPOConfig) -> Built:
+    """The (cached) Built of ``mcfg``: equal configs share compiled programs in one process."""
+    k = _key(mcfg)
+    if k not in _BUILT:
+        tr = make_train(mcfg)
+        _BUILT[k] = Built(trainer=tr, init=jax.jit(jax.vmap(tr.init)), chunks={})
+    return _BUILT[k]
+
+
+def evaluator(mcfg: MAPPOConfig, n_episodes: int, seed: int) -> Callable:
+    k = (_key(mcfg), n_episodes, seed)
+    if k not in _EVALUATORS:
+        _EVALUATORS[k] = make_evaluator(build(mcfg).trainer, n_episodes, seed)
+    return _EVALUATORS[k]
+
+
+def seed_keys(rcfg: RunConfig) -> jax.Array:
+    base = jax.random.PRNGKey(rcfg.seed)
+    return jax.numpy.stack([jax.random.fold_in(base, i) for i in range(rcfg.seeds)])
+
+
+def _rows(metrics: dict) -> list[dict]:
+    m = {k: np.asarray(metrics[k]) for k in LOG_KEYS}
+    s, n = m["update"].shape
+    rows = []
+    for j in range(n):
+        for i in range(s):
+            r = {"update": int(m["update"][i, j]), "seed": i}
+            r.update({k: float(m[k][i, j]) for k in LOG_KEYS if k != "update"})
+            rows.append(r)
+    return rows
+
+
+def _nanmean(xs) -> float:
+    xs = [x for x in xs if not math.isnan(x)]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int):
+    """(summary over seeds, stacked states of seed 0 on layout 0) of one evaluation."""
+    per_seed, traj = evaluator(mcfg, n_episodes, seed)(params_b)
+    return summarize(jax.device_get(per_seed)), traj
+
+
+def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = False,
+                 log: Callable[[str], None] = print) -> dict:
+    """Train ``rcfg.seeds`` seeds of ``mcfg`` into ``out`` (checkpoints/, metrics.csv,
+    evals.csv, results.json, reward_curve.png, rollout.gif); with ``resume`` continue from
+    the latest checkpoint in ``out`` (num_updates may differ from the checkpointed run's, to
+    extend it; every other algorithm field and the seeds must match). Returns the results.json
+    payload."""
+    os.makedirs(out, exist_ok=True)
+    ck_dir = os.path.join(out, "checkpoints")
+    cfg_dict = to_dict(mcfg, rcfg)
+    b = build(mcfg)
+    keys = seed_keys(rcfg)
+    history, evals, wall_before = [], [], 0.0
+    step = ckpt.latest_step(ck_dir) if resume else None
+    if resume and step is None:
+        log(f"--resume: no checkpoint in {ck_dir}; starting fresh")
+    if step is not None:
+        meta = ckpt.restore_meta(ck_dir, step)
+        saved_m, saved_r = from_dict(meta["config"])
+        if _key(saved_m) != _key(mcfg) or saved_r.seeds != rcfg.seeds or saved_r.seed != rcfg.seed:
+            raise TrainConfigError(f"--resume: the checkpoint in {ck_dir} was made with a different config "
+                                   f"(algo/env/mappo other than num_updates, or seeds); use a fresh --out")
+        state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step)
+        history, evals, wall_before = meta["history"], meta["evals"], meta["wall_s"]
+        log(f"resumed from update {step}")
+    else:
+        state = b.init(keys)
+    mgr = ckpt.manager(ck_dir, rcfg.keep_checkpoints)
+    total = mcfg.num_updates
+    done_updates = int(np.asarray(state.update)[0])
+    t0 = time.perf_counter()
+    log(f"training {mcfg.algo} on {mcfg.scenario}: {rcfg.seeds} seeds x {mcfg.num_envs} envs x {mcfg.rollout_len} "
+        f"steps, {total} updates, devices {jax.devices()}")
+    while done_updates < total:
+        n = min(rcfg.chunk_updates, total - done_updates)
+        state, metrics = b.chunk(n)(state)
+        rows = _rows(jax.device_get(metrics))
+        history.extend(rows)
+        done_updates = int(np.asarray(state.update)[0])
+        last = [r for r in rows if r["update"] == done_updates]
+        wall = wall_before + time.perf_counter() - t0
+        log(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s  "
+            f"return {_nanmean(r['episode_return'] for r in rows):.3f}  "
+            f"completion {100 * _nanmean(r['completion_rate'] for r in rows):.1f}%  "
+            f"entangled {100 * _nanmean(r['episode_entangled'] for r in rows):.1f}%")
+        if rcfg.eval_every and done_updates % rcfg.eval_every == 0 and done_updates < total:
+            summ, _ = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
+            evals.append({"update": done_updates, "env_steps": int(last[0]["env_steps"]), **summ})
+            log(f"  eval: reward {np.mean(summ['eval_reward']):.3f}  completion {np.mean(summ['completion_rate']):.1f}%  "
+                f"entanglement {np.mean(summ['entanglement_rate']):.1f}%  idle {np.mean(summ['idle_rate']):.1f}%")
+        ckpt.save(mgr, done_updates, state, {"config": cfg_dict, "update": done_updates, "history": history,
+                                             "evals": evals, "wall_s": wall})
+    train_wall = wall_before + time.perf_counter() - t0
+    summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
+    evals = [e for e in evals if e["update"] != done_updates]
+    evals.append({"update": done_updates, "env_steps": int(np.asarray(state.env_steps)[0]), **summ})
+    log(f"final eval ({rcfg.eval_episodes} layouts, seed {rcfg.eval_seed}): "
+        + "  ".join(f"{k} {np.mean(v):.3f}+-{np.std(v):.3f}" for k, v in summ.items()))
+    plots.write_csv(os.path.join(out, "metrics.csv"), history)
+    plots.write_csv(os.path.join(out, "evals.csv"), [{k: (json.dumps(v) if isinstance(v, list) else v)
+                                                      for k, v in e.items()} for e in evals])
+    plots.reward_curve(os.path.join(out, "reward_curve.png"), history,
+                       title=f"{mcfg.algo} / {mcfg.scenario}: training episode return")
+    files = ["metrics.csv", "evals.csv", "results.json", "reward_curve.png", "checkpoints/"]
+    if rcfg.gif:
+        env = b.trainer.env
+        every = max(1, env.max_episode_steps // rcfg.gif_frames)
+        from tamarl_jax.envs.render import save_rollout
+
+        save_rollout(env, unstack(traj, every), os.path.join(out, "rollout.gif"))
+        files.append("rollout.gif")
+    results = {"config": cfg_dict, "updates": done_updates, "env_steps_per_seed": int(np.asarray(state.env_steps)[0]),
+               "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
+               "final_eval": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": v}
+                              for k, v in summ.items()},
+               "evals": evals, "files": files}
+    plots.write_json(os.path.join(out, "results.json"), results)
+    log(f"wrote {', '.join(files)} to {out}")
+    return results
+
+
+def evaluate_checkpoint(directory: str, episodes: int | None = None, seed: int | None = None,
+                        log: Callable[[str], None] = print) -> dict:
+    """Evaluate the latest checkpoint of a run directory (or its checkpoints/ folder)."""
+    ck_dir = directory if os.path.basename(os.path.normpath(directory)) == "checkpoints" else os.path.join(directory, "checkpoints")
+    if ckpt.latest_step(ck_dir) is None:
+        raise FileNotFoundError(f"no checkpoint in {ck_dir}")
+    meta = ckpt.restore_meta(ck_dir)
+    mcfg, rcfg = from_dict(meta["config"])
+    b = build(mcfg)
+    state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, seed_keys(rcfg)))
+    n = episodes or rcfg.eval_episodes
+    s = rcfg.eval_seed if seed is None else seed
+    summ, _ = run_eval(mcfg, state.params, n, s)
+    log(f"checkpoint update {step}, {n} layouts (seed {s}), {rcfg.seeds} seeds:")
+    for k, v in summ.items():
+        log(f"  {k:18s} {np.mean(v):10.4f} +- {np.std(v):.4f}")
+    return {"update": step, "episodes": n, "eval_seed": s, **summ}

@@ -1,0 +1,180 @@
+"""MAPPO / TA-MAPPO: GAE, squashed-Gaussian log-probs, value normalisation, config validation,
+learning on a synthetic bandit, and a tiny seed-vmapped training run on the real env."""
+
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from tamarl_jax.algos import MAPPOConfig, ValueNorm, gae, squashed_log_prob
+from tamarl_jax.algos import networks as nets
+from tamarl_jax.algos.mappo import Batch, ConfigError, _optimizer, ppo_update
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
+
+
+def gae_reference(r, v, d, g, last, lam):
+    t_len = r.shape[0]
+    adv = np.zeros_like(r)
+    acc = np.zeros_like(last)
+    for t in reversed(range(t_len)):
+        nv = last if t == t_len - 1 else v[t + 1]
+        nd = 1.0 - d[t]
+        delta = r[t] + g[t] * nv * nd - v[t]
+        acc = delta + g[t] * lam * nd * acc
+        adv[t] = acc
+    return adv, adv + v
+
+
+def test_gae_matches_numpy_loop_with_dones_and_per_step_gammas():
+    rng = np.random.default_rng(0)
+    t, e, n = 7, 3, 2
+    r = rng.normal(size=(t, e, n)).astype(np.float32)
+    v = rng.normal(size=(t, e, n)).astype(np.float32)
+    d = (rng.random((t, e, n)) < 0.3).astype(np.float32)
+    g = rng.choice([0.99, 0.95, 0.90], size=(t, e, n)).astype(np.float32)
+    last = rng.normal(size=(e, n)).astype(np.float32)
+    adv, ret = gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(d), jnp.asarray(g), jnp.asarray(last), 0.95)
+    ref_adv, ref_ret = gae_reference(r, v, d, g, last, 0.95)
+    np.testing.assert_allclose(np.asarray(adv), ref_adv, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(ret), ref_ret, rtol=1e-5, atol=1e-5)
+
+
+def test_gae_hand_computed_two_steps():
+    r = jnp.array([1.0, 2.0])
+    v = jnp.array([0.5, 0.25])
+    adv, _ = gae(r, v, jnp.array([0.0, 1.0]), jnp.array([0.9, 0.5]), jnp.array(10.0), 0.5)
+    a1 = 2.0 - 0.25
+    a0 = (1.0 + 0.9 * 0.25 - 0.5) + 0.9 * 0.5 * a1
+    np.testing.assert_allclose(np.asarray(adv), [a0, a1], rtol=1e-6)
+    adv, _ = gae(r, v, jnp.zeros(2), jnp.array([0.9, 0.5]), jnp.array(10.0), 0.0)
+    np.testing.assert_allclose(np.asarray(adv), [1.0 + 0.9 * 0.25 - 0.5, 2.0 + 0.5 * 10.0 - 0.25], rtol=1e-6)
+
+
+def test_squashed_log_prob_matches_numerical_density():
+    mean = np.array([0.3, -0.8, 1.2], np.float64)
+    log_std = np.array([-0.5, 0.2, -1.0], np.float64)
+    u = np.array([0.1, -1.5, 1.0], np.float64)
+    a = np.tanh(u)
+    h = 1e-5
+    s = np.exp(log_std)
+    cdf = lambda x: norm.cdf((np.arctanh(x) - mean) / s)
+    density = (cdf(a + h) - cdf(a - h)) / (2 * h)
+    ref = np.sum(np.log(density))
+    got = squashed_log_prob(jnp.asarray(mean, jnp.float32), jnp.asarray(log_std, jnp.float32), jnp.asarray(u, jnp.float32))
+    np.testing.assert_allclose(float(got), ref, rtol=1e-4, atol=1e-4)
+
+
+def test_squashed_log_prob_is_finite_at_saturation():
+    """At |u| = 12, tanh(u) rounds to +-1 in float32; the log-prob from u stays exact:
+    log(1 - tanh(u)^2) = 2 (log 2 - |u| - log1p(exp(-2|u|)))."""
+    u = np.array([12.0, -12.0])
+    lp = squashed_log_prob(jnp.zeros(2), jnp.zeros(2), jnp.asarray(u, jnp.float32))
+    ref = np.sum(norm.logpdf(u) - 2 * (np.log(2.0) - np.abs(u) - np.log1p(np.exp(-2 * np.abs(u)))))
+    np.testing.assert_allclose(float(lp), ref, rtol=1e-5)
+
+
+def test_value_norm_tracks_mean_and_std_and_round_trips():
+    vn = ValueNorm.init(beta=0.9)
+    x = jnp.asarray(np.random.default_rng(1).normal(3.0, 2.0, size=4000), jnp.float32)
+    assert float(vn.normalize(jnp.array(5.0))) == 5.0
+    for chunk in x.reshape(40, 100):
+        vn = vn.update(chunk)
+    m, s = vn.stats()
+    assert abs(float(m) - 3.0) < 0.3 and abs(float(s) - 2.0) < 0.3
+    y = jnp.array([-1.0, 0.0, 7.5])
+    np.testing.assert_allclose(np.asarray(vn.denormalize(vn.normalize(y))), np.asarray(y), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("field,value", [("clip_eps", 1.5), ("lr", -1.0), ("num_envs", 0), ("gamma", 0.0),
+                                         ("hidden", ()), ("dynamic_discount", "yes")])
+def test_config_rejects_bad_fields_naming_them(field, value):
+    with pytest.raises(ConfigError, match=f"mappo.{field}"):
+        dataclasses.replace(MAPPOConfig(), **{field: value}).validate()
+
+
+def test_config_presets_and_batch_divisibility():
+    assert MAPPOConfig().lr == 1e-4 and MAPPOConfig().gamma == 0.99 and MAPPOConfig().gae_lambda == 0.95
+    assert MAPPOConfig().clip_eps == 0.10 and MAPPOConfig().minibatch_size == 128
+    plain = MAPPOConfig.for_algo("mappo")
+    assert not (plain.topology_state or plain.topology_reward or plain.dynamic_discount)
+    ta = MAPPOConfig.for_algo("ta_mappo")
+    assert ta.topology_state and ta.topology_reward and ta.dynamic_discount
+    with pytest.raises(ConfigError, match="algo"):
+        MAPPOConfig.for_algo("happo")
+    cfg = MAPPOConfig(num_envs=3, rollout_len=5, minibatch_size=128)
+    with pytest.raises(ConfigError, match="mappo.minibatch_size must divide .* = 60"):
+        cfg.check_batch(4)
+    assert MAPPOConfig(num_envs=8, rollout_len=32).check_batch(4) == 8
+
+
+def test_ppo_update_moves_policy_toward_rewarded_action():
+    """One-step episodes with reward -|tanh(u) - a*|^2: repeated PPO updates must bring the
+    deterministic action tanh(mu) close to a* and raise the mean reward."""
+    a_star = jnp.array([0.6, -0.4, 0.2], jnp.float32)
+    cfg = MAPPOConfig(lr=3e-3, epochs=4, minibatch_size=64, hidden=(16,), init_log_std=-1.0, clip_eps=0.2,
+                      value_clip=0.0)
+    actor, critic = nets.Actor(3, hidden=cfg.hidden, init_log_std=cfg.init_log_std), nets.Critic(hidden=cfg.hidden)
+    tx = _optimizer(cfg)
+    b = 256
+    obs = jnp.ones((b, 2), jnp.float32)
+    gs = jnp.ones((b, 2), jnp.float32)
+    ids = jnp.ones((b, 1), jnp.float32)
+    k_a, k_c = jax.random.split(jax.random.PRNGKey(0))
+    params = {"actor": actor.init(k_a, obs[:1]), "critic": critic.init(k_c, gs[:1], ids[:1])}
+
+    def one(carry, key):
+        params, opt, vn = carry
+        k1, k2 = jax.random.split(key)
+        mean, log_std = actor.apply(params["actor"], obs)
+        u, a, logp = nets.sample_squashed(k1, mean, log_std)
+        r = -jnp.sum(jnp.square(a - a_star), -1)
+        v = vn.denormalize(critic.apply(params["critic"], gs, ids))
+        adv, ret = gae(r[None], v[None], jnp.ones((1, b)), jnp.full((1, b), 0.99), jnp.zeros(b), 0.95)
+        vn = vn.update(ret)
+        batch = Batch(obs=obs, global_state=gs, agent_id=ids, u=u, log_prob=logp, value=v, advantage=adv[0],
+                      target=ret[0], status=jnp.zeros(b, jnp.int32))
+        params, opt, info = ppo_update(cfg, actor, critic, tx, params, opt, vn, batch, k2)
+        return (params, opt, vn), (jnp.mean(r), info["pg_loss"])
+
+    run = jax.jit(lambda p, k: jax.lax.scan(one, (p, tx.init(p), ValueNorm.init()), jax.random.split(k, 60)))
+    (params_out, _, _), (rewards, pg) = run(params, jax.random.PRNGKey(1))
+    act = lambda p: jnp.tanh(actor.apply(p["actor"], obs[:1])[0][0])
+    d0 = float(jnp.linalg.norm(act(params) - a_star))
+    d1 = float(jnp.linalg.norm(act(params_out) - a_star))
+    assert np.all(np.isfinite(np.asarray(pg)))
+    assert d1 < 0.35 * d0, (d0, d1)
+    assert float(jnp.mean(rewards[-10:])) > float(jnp.mean(rewards[:10])) + 0.1
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    from tamarl_jax.train import build, load_config
+    from tamarl_jax.train.runner import seed_keys
+
+    mcfg, rcfg = load_config(TINY)
+    return build(mcfg), seed_keys(rcfg)
+
+
+def test_tiny_training_run_seeds_under_vmap(tiny):
+    built, keys = tiny
+    chunk = built.chunk(2)
+    s_a, m_a = chunk(built.init(keys))
+    s_b, m_b = chunk(built.init(keys[::-1]))
+    for k in ("loss", "pg_loss", "value_loss", "entropy", "approx_kl", "grad_norm"):
+        assert np.all(np.isfinite(np.asarray(m_a[k]))), k
+    np.testing.assert_array_equal(np.asarray(m_a["env_steps"][0]), [64, 128])
+    la = jax.tree.leaves(s_a.params)
+    lb = jax.tree.leaves(s_b.params)
+    for x, y in zip(la, lb):
+        np.testing.assert_array_equal(np.asarray(x[0]), np.asarray(y[1]))
+        np.testing.assert_array_equal(np.asarray(x[1]), np.asarray(y[0]))
+    assert any(not np.array_equal(np.asarray(x[0]), np.asarray(x[1])) for x in la)
+    assert not np.array_equal(np.asarray(m_a["loss"][0]), np.asarray(m_a["loss"][1]))
+    assert built.trainer.config.dynamic_discount and built.trainer.env.cfg.topology.aware
+    np.testing.assert_array_equal(np.asarray(m_a["episodes"]), [[4, 4], [4, 4]])
