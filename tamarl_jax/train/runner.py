@@ -26,8 +26,10 @@ LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return
 
 @dataclasses.dataclass
 class Built:
-    """Compiled-once functions of one config: init over a (S, 2) key batch and chunks of n
-    updates over a seed-batched state (``chunk(n)``, cached per n)."""
+    """Compiled-once functions of one config: init over a (S, 2) key batch (``lax.map`` over
+    seeds: vmapping the initial resets over seeds of the obstacle scenarios does not finish on
+    CPU, see docs/training.md) and chunks of n updates over a seed-batched state (``chunk(n)``,
+    vmapped over seeds, cached per n)."""
 
     trainer: Trainer
     init: Callable
@@ -55,7 +57,7 @@ def build(mcfg: MAPPOConfig) -> Built:
     k = _key(mcfg)
     if k not in _BUILT:
         tr = make_train(mcfg)
-        _BUILT[k] = Built(trainer=tr, init=jax.jit(jax.vmap(tr.init)), chunks={})
+        _BUILT[k] = Built(trainer=tr, init=jax.jit(lambda keys: jax.lax.map(tr.init, keys)), chunks={})
     return _BUILT[k]
 
 

@@ -1,0 +1,85 @@
+"""Throughput of the whole training program (rollout + PPO update) for MAPPO and TA-MAPPO.
+
+For each scenario, algorithm and number of seeds trained together under vmap, compiles one
+chunk of ``--updates`` updates, runs it once to warm up and once timed, and reports env steps
+per second summed over seeds (seeds x num_envs x rollout_len x updates / wall), with the
+compile time. Runs unchanged on CPU or GPU.
+
+    python bench/train.py --scenarios simple,medium,complex --seeds 1,4,16 --num-envs 16 --updates 2 --out bench_train.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax
+
+from bench.common import csv_ints, hardware, write_json
+from tamarl_jax.algos import MAPPOConfig, make_train
+
+
+def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: int, updates: int, epochs: int) -> dict:
+    cfg = MAPPOConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
+                               num_updates=updates, epochs=epochs)
+    tr = make_train(cfg)
+    n = tr.env.n_arms
+    batch = rollout_len * num_envs * n
+    mb = cfg.minibatch_size if batch % cfg.minibatch_size == 0 else batch
+    if mb != cfg.minibatch_size:
+        cfg = dataclasses.replace(cfg, minibatch_size=mb)
+        tr = make_train(cfg)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(jax.jit(lambda k: jax.lax.map(tr.init, k))(keys))
+    init_s = time.perf_counter() - t0
+    chunk = jax.jit(jax.vmap(lambda s: tr.train_chunk(s, updates)))
+    t0 = time.perf_counter()
+    compiled = chunk.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    state, _ = jax.block_until_ready(compiled(state))
+    t0 = time.perf_counter()
+    state, metrics = jax.block_until_ready(compiled(state))
+    wall = time.perf_counter() - t0
+    steps = seeds * num_envs * rollout_len * updates
+    return {"scenario": scenario, "algo": algo, "seeds": seeds, "num_envs": num_envs, "rollout_len": rollout_len,
+            "updates": updates, "epochs": epochs, "n_arms": n, "minibatch_size": cfg.minibatch_size,
+            "agent_transitions_per_update": batch, "init_s": init_s, "compile_s": compile_s, "wall_s": wall,
+            "env_steps": steps, "env_steps_per_s": steps / wall, "updates_per_s": seeds * updates / wall,
+            "finite_loss": bool(jax.numpy.all(jax.numpy.isfinite(metrics["loss"])))}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenarios", default="simple,medium,complex")
+    ap.add_argument("--algos", default="mappo,ta_mappo")
+    ap.add_argument("--seeds", default="1,4,16", help="comma-separated seeds-under-vmap counts")
+    ap.add_argument("--num-envs", type=int, default=16)
+    ap.add_argument("--rollout-len", type=int, default=32)
+    ap.add_argument("--updates", type=int, default=2, help="updates per timed chunk")
+    ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--out", help="write results JSON here")
+    args = ap.parse_args(argv)
+    hw = hardware()
+    print(f"hardware: {hw}  devices: {jax.devices()}")
+    rows = []
+    for scenario in [s for s in args.scenarios.split(",") if s]:
+        for algo in [a for a in args.algos.split(",") if a]:
+            for seeds in csv_ints(args.seeds):
+                r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs)
+                rows.append(r)
+                print(f"{scenario:8s} {algo:9s} seeds {seeds:3d} envs {args.num_envs:4d} T {args.rollout_len:3d} "
+                      f"arms {r['n_arms']:2d} batch {r['agent_transitions_per_update']:6d}: "
+                      f"{r['env_steps_per_s']:10.1f} env steps/s  compile {r['compile_s']:6.1f}s  "
+                      f"wall {r['wall_s']:6.2f}s  finite {r['finite_loss']}", flush=True)
+    write_json(args.out, {"hardware": hw, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
+                          "args": vars(args), "results": rows})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,113 @@
+"""Checkpoints (exact round trip, exact resume) and the ``tamarl`` CLI end to end on the tiny config."""
+
+import csv
+import dataclasses
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from tamarl_jax.cli import main
+from tamarl_jax.train import build, load_config, run_training
+from tamarl_jax.train import checkpoint as ckpt
+from tamarl_jax.train.runner import seed_keys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
+
+
+def assert_trees_equal(a, b):
+    la, ta = jax.tree.flatten(a)
+    lb, tb = jax.tree.flatten(b)
+    assert ta == tb
+    for x, y in zip(la, lb):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.dtype == y.dtype and x.shape == y.shape
+        np.testing.assert_array_equal(x, y)
+
+
+def test_checkpoint_round_trip_is_exact(tmp_path):
+    mcfg, rcfg = load_config(TINY)
+    b = build(mcfg)
+    keys = seed_keys(rcfg)
+    state = b.init(keys)
+    mgr = ckpt.manager(str(tmp_path / "ck"))
+    meta = {"update": 0, "note": "x", "history": [{"a": 1.5}]}
+    ckpt.save(mgr, 0, state, meta)
+    restored, meta2, step = ckpt.restore(str(tmp_path / "ck"), jax.eval_shape(b.init, keys))
+    assert step == 0 and meta2 == meta
+    assert_trees_equal(state, restored)
+    assert not any(p.name.endswith(".orbax-checkpoint-tmp") for p in (tmp_path / "ck").iterdir())
+
+
+def test_resume_reproduces_uninterrupted_run(tmp_path):
+    mcfg, rcfg = load_config(TINY)
+    rcfg = dataclasses.replace(rcfg, eval_every=0, gif=False)
+    quiet = lambda s: None
+    straight = run_training(mcfg, rcfg, str(tmp_path / "a"), log=quiet)
+    half = dataclasses.replace(mcfg, num_updates=mcfg.num_updates // 2)
+    run_training(half, rcfg, str(tmp_path / "b"), log=quiet)
+    assert ckpt.latest_step(str(tmp_path / "b" / "checkpoints")) == 2
+    resumed = run_training(mcfg, rcfg, str(tmp_path / "b"), resume=True, log=quiet)
+    like = jax.eval_shape(build(mcfg).init, seed_keys(rcfg))
+    sa, _, step_a = ckpt.restore(str(tmp_path / "a" / "checkpoints"), like)
+    sb, _, step_b = ckpt.restore(str(tmp_path / "b" / "checkpoints"), like)
+    assert step_a == step_b == 4
+    assert_trees_equal(sa, sb)
+    assert straight["final_eval"] == resumed["final_eval"]
+    rows = lambda d: list(csv.DictReader(open(tmp_path / d / "metrics.csv")))
+    ra, rb = rows("a"), rows("b")
+    assert len(ra) == len(rb) == 4 * rcfg.seeds
+    assert [r["loss"] for r in ra] == [r["loss"] for r in rb]
+    other = dataclasses.replace(mcfg, clip_eps=0.2)
+    with pytest.raises(ValueError, match="different config"):
+        run_training(other, rcfg, str(tmp_path / "b"), resume=True, log=quiet)
+
+
+def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--config", TINY, "--out", str(out), "--steps", "128"]) == 0
+    text = capsys.readouterr().out
+    assert "update 2/2" in text and "final eval" in text
+    for f in ("metrics.csv", "evals.csv", "results.json", "reward_curve.png", "rollout.gif"):
+        assert (out / f).stat().st_size > 0, f
+    assert (out / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "rollout.gif").read_bytes()[:3] == b"GIF"
+    res = json.loads((out / "results.json").read_text())
+    assert res["updates"] == 2 and res["env_steps_per_seed"] == 128
+    for k in ("entanglement_rate", "completion_rate", "idle_rate", "eval_reward", "c1_violations"):
+        assert len(res["final_eval"][k]["per_seed"]) == 2
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert [int(r["update"]) for r in rows] == [1, 1, 2, 2] and [int(r["seed"]) for r in rows] == [0, 1, 0, 1]
+    assert ckpt.latest_step(str(out / "checkpoints")) == 2
+    ev = tmp_path / "eval.json"
+    assert main(["eval", "--checkpoint", str(out), "--out", str(ev)]) == 0
+    got = json.loads(ev.read_text())
+    assert got["update"] == 2
+    assert got["eval_reward"] == res["final_eval"]["eval_reward"]["per_seed"]
+
+
+def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("algo: ta_mappo\nmappo: {clip_eps: 2.0}\n")
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "mappo.clip_eps must be in (0, 1)" in capsys.readouterr().err
+    bad.write_text("mappo: {learning_rate: 0.1}\n")
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "unknown field mappo.learning_rate" in capsys.readouterr().err
+    bad.write_text("run: {eval_every: 3, chunk_updates: 2}\n")
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "run.eval_every must be a multiple" in capsys.readouterr().err
+    assert main(["train", "--config", str(tmp_path / "missing.yaml")]) == 2
+    assert "config file not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--config", TINY, "--algo", "happo"])
+    assert "invalid choice: 'happo'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--config", TINY, "--seeds", "0"])
+    assert "--seeds must be a positive integer" in capsys.readouterr().err
+    assert main(["eval", "--checkpoint", str(tmp_path / "nothing")]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
