@@ -296,7 +296,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         """Auto-resetting step of one env that also returns the pre-reset global state."""
         em = s.info["episode_metrics"]
         nxt = env.step(s, act)
-        return auto._maybe_reset(nxt, em), nxt.info["global_state"]
+        return auto.reset_done(nxt, em), nxt.info["global_state"]
 
     v_reset = jax.vmap(auto.reset)
     v_step = jax.vmap(env_step)

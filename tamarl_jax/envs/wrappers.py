@@ -25,14 +25,19 @@ class AutoResetWrapper(Wrapper):
     def step(self, state: State, action: jax.Array) -> State:
         episode_metrics = state.info["episode_metrics"]
         state = self.env.step(state, action)
-        return self._maybe_reset(state, episode_metrics)
+        return self.reset_done(state, episode_metrics)
 
     def step_scheduled(self, state: State, action: jax.Array, scheduler_action: jax.Array) -> State:
         episode_metrics = state.info["episode_metrics"]
         state = self.env.step_scheduled(state, action, scheduler_action)
-        return self._maybe_reset(state, episode_metrics)
+        return self.reset_done(state, episode_metrics)
 
-    def _maybe_reset(self, state: State, episode_metrics: dict) -> State:
+    def reset_done(self, state: State, episode_metrics: dict) -> State:
+        """Apply the reset to a state just returned by the inner env's step: where ``done`` is 1
+        the state, observation and info become a fresh episode's (new layout), the transition's
+        rewards and done flags are kept, and ``episode_metrics`` (the previous step's
+        ``info["episode_metrics"]``) is replaced by the finished episode's metrics. Lets a
+        learner read the pre-reset state (e.g. for truncation bootstrapping) before resetting."""
         done = state.done > 0
         key, sub = jax.random.split(state.pipeline_state.key)
         fresh = self.env.reset(sub)
