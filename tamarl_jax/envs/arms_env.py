@@ -135,7 +135,7 @@ class ArmsEnv(Env):
                 "global_state": O.global_state(self, s), "scheduler_mask": self.scheduler_mask(s),
                 "agent_done": jnp.zeros((self.n_arms,), bool), "truncated": jnp.zeros(())}
         return State(pipeline_state=s, obs=O.local_observations(self, s), reward=jnp.zeros(()),
-                     done=jnp.zeros(()), metrics=step_metrics(self, s, None, None, None), info=info)
+                     done=jnp.zeros(()), metrics=step_metrics(self, s, None, None), info=info)
 
     def _dist(self, tasks, layout, tips):
         has = tasks.assignment >= 0
@@ -212,7 +212,7 @@ class ArmsEnv(Env):
                 "scheduler_mask": self.scheduler_mask(new), "agent_done": jnp.broadcast_to(done, (self.n_arms,)),
                 "truncated": (timeout & ~all_done).astype(jnp.float32)}
         return state.replace(pipeline_state=new, obs=O.local_observations(self, new), reward=jnp.mean(terms.arm),
-                             done=done.astype(jnp.float32), metrics=step_metrics(self, new, pm, terms, idle), info=info)
+                             done=done.astype(jnp.float32), metrics=step_metrics(self, new, pm, terms), info=info)
 
     def _unsafe_fraction(self, rod: P.RodState, layout: Layout) -> jax.Array:
         """(N,) fraction of each arm's nodes violating C1 (obstacle clearance or workspace) plus

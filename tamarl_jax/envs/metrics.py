@@ -68,7 +68,7 @@ def update_stats(st: EpisodeStats, env, feats, pm, terms, idle, tasks, rejected,
     )
 
 
-def step_metrics(env, s, pm, terms, idle) -> dict:
+def step_metrics(env, s, pm, terms) -> dict:
     """Scalar metrics of the current step and episode so far (the brax ``State.metrics``)."""
     st = s.stats
     n = env.n_arms
