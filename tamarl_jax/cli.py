@@ -32,6 +32,8 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--seeds", type=_positive("--seeds"), help="number of seeds trained together")
     t.add_argument("--steps", type=_positive("--steps"),
                    help="env steps per seed; sets num_updates = ceil(steps / (num_envs * rollout_len))")
+    t.add_argument("--time-budget", type=float, metavar="SECONDS",
+                   help="wall-clock budget of this invocation (sets run.max_wall_s): no chunk starts after it")
     t.add_argument("--out", default="runs/train", help="output directory (default runs/train)")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     e = sub.add_parser("eval", help="evaluate the latest checkpoint of a run on the fixed evaluation layouts")
@@ -53,6 +55,10 @@ def main(argv: list[str] | None = None) -> int:
             from tamarl_jax.train.runner import run_training
 
             mcfg, rcfg = load_config(args.config, algo=args.algo, seeds=args.seeds)
+            if args.time_budget is not None:
+                if not args.time_budget > 0:
+                    raise TrainConfigError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")
+                rcfg = dataclasses.replace(rcfg, max_wall_s=args.time_budget).validate()
             if args.steps is not None:
                 per = mcfg.num_envs * mcfg.rollout_len
                 mcfg = dataclasses.replace(mcfg, num_updates=max(1, math.ceil(args.steps / per))).validate()

@@ -65,6 +65,18 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
     with pytest.raises(ValueError, match="different config"):
         run_training(other, rcfg, str(tmp_path / "b"), resume=True, log=quiet)
 
+    # A wall-clock budget stops at a chunk boundary; --resume then finishes the same run.
+    ticks = iter(range(0, 10**6, 100))
+    clock = lambda: float(next(ticks))  # each reading 100 s later: the budget of 250 s allows one chunk
+    budget = dataclasses.replace(rcfg, max_wall_s=250.0)
+    cut = run_training(mcfg, budget, str(tmp_path / "c"), log=quiet, clock=clock)
+    assert cut["updates"] == rcfg.chunk_updates == 2 and cut["updates_planned"] == 4
+    assert "max_wall_s" in cut["stopped_early"] and straight["stopped_early"] is None
+    done = run_training(mcfg, rcfg, str(tmp_path / "c"), resume=True, log=quiet)
+    sc, _, _ = ckpt.restore(str(tmp_path / "c" / "checkpoints"), like)
+    assert_trees_equal(sa, sc)
+    assert done["final_eval"] == straight["final_eval"]
+
 
 def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
     out = tmp_path / "run"
@@ -108,6 +120,11 @@ def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["train", "--config", TINY, "--seeds", "0"])
     assert "--seeds must be a positive integer" in capsys.readouterr().err
+    assert main(["train", "--config", TINY, "--time-budget", "-5", "--out", str(tmp_path / "o")]) == 2
+    assert "--time-budget must be a positive number of seconds" in capsys.readouterr().err
+    bad.write_text("run: {max_wall_s: -1}\n")
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "run.max_wall_s must be a number of seconds >= 0" in capsys.readouterr().err
     assert main(["eval", "--checkpoint", str(tmp_path / "nothing")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

@@ -23,7 +23,10 @@ class RunConfig:
     checkpoint and progress granularity). eval_every: evaluate every this many updates (a
     multiple of chunk_updates; 0 = only at the end). eval_episodes / eval_seed: the fixed
     evaluation layouts. gif: write a rollout GIF of seed 0 after the final evaluation.
-    gif_frames: at most this many frames. keep_checkpoints: checkpoints kept on disk."""
+    gif_frames: at most this many frames. keep_checkpoints: checkpoints kept on disk.
+    max_wall_s: wall-clock budget [s] of one invocation (initialisation and compilation included):
+    no new chunk starts once it is spent; the run then evaluates, writes its results with the
+    number of updates done, and can be continued with ``--resume`` (0 = no budget)."""
 
     seeds: int = 2
     seed: int = 0
@@ -34,6 +37,7 @@ class RunConfig:
     gif: bool = True
     gif_frames: int = 40
     keep_checkpoints: int = 2
+    max_wall_s: float = 0.0
 
     def validate(self) -> "RunConfig":
         for f in dataclasses.fields(self):
@@ -41,6 +45,10 @@ class RunConfig:
             if f.name == "gif":
                 if not isinstance(v, bool):
                     raise TrainConfigError(f"run.gif must be true or false, got {v!r}")
+                continue
+            if f.name == "max_wall_s":
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+                    raise TrainConfigError(f"run.max_wall_s must be a number of seconds >= 0 (0: no budget), got {v!r}")
                 continue
             lo = 0 if f.name in ("seed", "eval_every", "eval_seed") else 1
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:

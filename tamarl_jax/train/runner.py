@@ -97,12 +97,13 @@ def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int):
 
 
 def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = False,
-                 log: Callable[[str], None] = print) -> dict:
+                 log: Callable[[str], None] = print, clock: Callable[[], float] = time.perf_counter) -> dict:
     """Train ``rcfg.seeds`` seeds of ``mcfg`` into ``out`` (checkpoints/, metrics.csv,
     evals.csv, results.json, reward_curve.png, rollout.gif); with ``resume`` continue from
     the latest checkpoint in ``out`` (num_updates may differ from the checkpointed run's, to
     extend it; every other algorithm field and the seeds must match). Returns the results.json
-    payload."""
+    payload. ``clock`` (seconds) measures wall time and the ``rcfg.max_wall_s`` budget."""
+    t_call = clock()
     os.makedirs(out, exist_ok=True)
     ck_dir = os.path.join(out, "checkpoints")
     cfg_dict = to_dict(mcfg, rcfg)
@@ -126,17 +127,22 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     mgr = ckpt.manager(ck_dir, rcfg.keep_checkpoints)
     total = mcfg.num_updates
     done_updates = int(np.asarray(state.update)[0])
-    t0 = time.perf_counter()
+    t0 = clock()
     log(f"training {mcfg.algo} on {mcfg.scenario}: {rcfg.seeds} seeds x {mcfg.num_envs} envs x {mcfg.rollout_len} "
         f"steps, {total} updates, devices {jax.devices()}")
+    stopped = None
     while done_updates < total:
+        if rcfg.max_wall_s and clock() - t_call >= rcfg.max_wall_s:
+            stopped = f"time budget run.max_wall_s = {rcfg.max_wall_s:g} s reached after update {done_updates}"
+            log(f"stopping: {stopped}")
+            break
         n = min(rcfg.chunk_updates, total - done_updates)
         state, metrics = b.chunk(n)(state)
         rows = _rows(jax.device_get(metrics))
         history.extend(rows)
         done_updates = int(np.asarray(state.update)[0])
         last = [r for r in rows if r["update"] == done_updates]
-        wall = wall_before + time.perf_counter() - t0
+        wall = wall_before + clock() - t0
         log(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s  "
             f"return {_nanmean(r['episode_return'] for r in rows):.3f}  "
             f"completion {100 * _nanmean(r['completion_rate'] for r in rows):.1f}%  "
@@ -148,7 +154,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
                 f"entanglement {np.mean(summ['entanglement_rate']):.1f}%  idle {np.mean(summ['idle_rate']):.1f}%")
         ckpt.save(mgr, done_updates, state, {"config": cfg_dict, "update": done_updates, "history": history,
                                              "evals": evals, "wall_s": wall})
-    train_wall = wall_before + time.perf_counter() - t0
+    train_wall = wall_before + clock() - t0
     summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
     evals = [e for e in evals if e["update"] != done_updates]
     evals.append({"update": done_updates, "env_steps": int(np.asarray(state.env_steps)[0]), **summ})
@@ -167,7 +173,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
 
         save_rollout(env, unstack(traj, every), os.path.join(out, "rollout.gif"))
         files.append("rollout.gif")
-    results = {"config": cfg_dict, "updates": done_updates, "env_steps_per_seed": int(np.asarray(state.env_steps)[0]),
+    results = {"config": cfg_dict, "updates": done_updates, "updates_planned": total, "stopped_early": stopped, "env_steps_per_seed": int(np.asarray(state.env_steps)[0]),
                "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
                "final_eval": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": v}
                               for k, v in summ.items()},
