@@ -1,4 +1,4 @@
-"""Command line: ``tamarl train`` and ``tamarl eval`` (also ``python -m tamarl_jax.cli``)."""
+"""Command line: ``tamarl train``, ``tamarl eval`` and ``tamarl compare`` (also ``python -m tamarl_jax.cli``)."""
 
 from __future__ import annotations
 
@@ -41,6 +41,10 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=_positive("--episodes"), help="evaluation layouts (default: the run's)")
     e.add_argument("--seed", type=int, help="evaluation layout seed (default: the run's)")
     e.add_argument("--out", help="write the evaluation JSON here")
+    c = sub.add_parser("compare", help="plot training return and evaluation completion of finished runs side by side")
+    c.add_argument("runs", nargs="+", help="run directories written by tamarl train")
+    c.add_argument("--labels", help="comma-separated legend labels, one per run (default: directory names)")
+    c.add_argument("--out", default="compare.png", help="PNG to write (default compare.png)")
     return p
 
 
@@ -63,6 +67,15 @@ def main(argv: list[str] | None = None) -> int:
                 per = mcfg.num_envs * mcfg.rollout_len
                 mcfg = dataclasses.replace(mcfg, num_updates=max(1, math.ceil(args.steps / per))).validate()
             run_training(mcfg, rcfg, args.out, resume=args.resume, log=lambda s: print(s, flush=True))
+        elif args.command == "compare":
+            from tamarl_jax.train.plots import compare_runs
+
+            labels = args.labels.split(",") if args.labels else None
+            summary = compare_runs(args.out, args.runs, labels)
+            for lab, v in summary.items():
+                print(f"{lab}: final eval completion {v['completion_rate']:.1f}%  reward {v['eval_reward']:.3f}  "
+                      f"entanglement {v['entanglement_rate']:.1f}%")
+            print(f"wrote {args.out}")
         else:
             from tamarl_jax.train.runner import evaluate_checkpoint
 

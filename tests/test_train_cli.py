@@ -99,6 +99,15 @@ def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
     got = json.loads(ev.read_text())
     assert got["update"] == 2
     assert got["eval_reward"] == res["final_eval"]["eval_reward"]["per_seed"]
+    fig = tmp_path / "cmp.png"
+    assert main(["compare", str(out), str(out), "--labels", "a,b", "--out", str(fig)]) == 0
+    text = capsys.readouterr().out
+    want = f"a: final eval completion {sum(res['final_eval']['completion_rate']['per_seed']) / 2:.1f}%"
+    assert want in text and fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["compare", str(out), "--labels", "a,b", "--out", str(fig)]) == 2
+    assert "labels: 2 given for 1 run directories" in capsys.readouterr().err
+    assert main(["compare", str(tmp_path), "--out", str(fig)]) == 2
+    assert "no metrics.csv" in capsys.readouterr().err
 
 
 def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):

@@ -54,3 +54,69 @@ def reward_curve(path: str, rows: list[dict], key: str = "episode_return", title
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def _read_csv(path: str) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _per_update(rows: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(env steps, mean over seeds, std over seeds) of ``key`` per update, NaN-aware."""
+    updates = sorted({int(r["update"]) for r in rows})
+    ui = {u: i for i, u in enumerate(updates)}
+    seeds = sorted({int(r["seed"]) for r in rows})
+    val = np.full((len(seeds), len(updates)), np.nan)
+    steps = np.zeros(len(updates))
+    for r in rows:
+        val[seeds.index(int(r["seed"])), ui[int(r["update"])]] = float(r[key])
+        steps[ui[int(r["update"])]] = float(r["env_steps"])
+    ok = ~np.all(np.isnan(val), axis=0)
+    with np.errstate(all="ignore"):
+        return steps[ok], np.nanmean(val[:, ok], 0), np.nanstd(val[:, ok], 0)
+
+
+def compare_runs(path: str, run_dirs: list[str], labels: list[str] | None = None) -> dict:
+    """PNG comparing training runs (directories written by ``run_training``): training episode
+    return and the evaluation completion rate [%] against env steps per seed, mean +- one std over
+    seeds. Returns, per label, the final evaluation means (completion %, reward, entanglement %)."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = labels or [os.path.basename(os.path.normpath(d)) for d in run_dirs]
+    if len(labels) != len(run_dirs):
+        raise ValueError(f"labels: {len(labels)} given for {len(run_dirs)} run directories")
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), dpi=100)
+    summary = {}
+    for d, lab in zip(run_dirs, labels):
+        for f in ("metrics.csv", "evals.csv"):
+            if not os.path.exists(os.path.join(d, f)):
+                raise FileNotFoundError(f"{d}: no {f} (not a finished tamarl train output directory)")
+        x, m, s = _per_update(_read_csv(os.path.join(d, "metrics.csv")), "episode_return")
+        (line,) = a1.plot(x, m, label=lab)
+        a1.fill_between(x, m - s, m + s, alpha=0.25, color=line.get_color())
+        ev = _read_csv(os.path.join(d, "evals.csv"))
+        xs = np.array([float(e["env_steps"]) for e in ev])
+        comp = np.array([json.loads(e["completion_rate"]) for e in ev], float)
+        cm, cs = comp.mean(1), comp.std(1)
+        a2.errorbar(xs, cm, yerr=cs, marker="o", capsize=3, label=lab, color=line.get_color())
+        last = ev[-1]
+        summary[lab] = {k: float(np.mean(json.loads(last[k]))) for k in ("completion_rate", "eval_reward",
+                                                                       "entanglement_rate")}
+    a1.set_xlabel("env steps per seed")
+    a1.set_ylabel("training episode return")
+    a1.set_title("training return (mean +- std over seeds)")
+    a2.set_xlabel("env steps per seed")
+    a2.set_ylabel("task completion [%]")
+    a2.set_title("evaluation on fixed layouts")
+    for a in (a1, a2):
+        a.legend()
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return summary
