@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The GPU figures in one command, for the device machine (or any CUDA host with the package importable).
+#   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (~9 min)
+#   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
+# Results go to $OUT (default ./gpu_out): JSON and logs per benchmark, run files per learning run.
+set -u
+OUT=${OUT:-gpu_out}
+mkdir -p "$OUT"
+export PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null | tee "$OUT/gpu.txt"
+case "${1:-bench}" in
+bench)
+  timeout 80 python bench/topology.py --nodes 21 --batch-sizes 1024,4096,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
+  grep -v '^{' "$OUT/topo.log" | tail -22
+  timeout 170 python bench/physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384,1024 --no-peer --budget-s 130 --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
+  grep -v '^{' "$OUT/phys.log" | tail -14
+  timeout 130 python bench/env.py --batch-sizes 4096,1024 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
+  tail -9 "$OUT/env.log"
+  timeout 150 python bench/train.py --scenarios simple,complex --seeds 1,4,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
+  tail -14 "$OUT/train.log"
+  ;;
+learn)
+  BUDGET=${BUDGET:-250}
+  for algo in ta_mappo mappo; do
+    python -m tamarl_jax.cli train --config configs/train_simple_gpu.yaml --algo $algo --time-budget "$BUDGET" \
+      --out "/tmp/learn_$algo" > "$OUT/learn_$algo.log" 2>&1
+    grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "$OUT/learn_$algo.log" | tail -12
+    for f in metrics.csv evals.csv results.json; do cp "/tmp/learn_$algo/$f" "$OUT/${algo}_$f" 2>/dev/null; done
+  done
+  cp /tmp/learn_ta_mappo/rollout.gif "$OUT/ta_mappo_rollout.gif" 2>/dev/null
+  ;;
+*) echo "usage: $0 bench|learn" >&2; exit 2 ;;
+esac
