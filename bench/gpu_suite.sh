@@ -2,12 +2,13 @@
 # The GPU figures in one command, for the device machine (or any CUDA host with the package importable).
 #   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (~9 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
-# Results go to $OUT (default ./gpu_out): JSON and logs per benchmark, run files per learning run.
+# Results go to $OUT (default ./gpu_out), at most 8 files: JSON and log per benchmark; metrics.csv,
+# evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
 set -u
 OUT=${OUT:-gpu_out}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null | tee "$OUT/gpu.txt"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
 case "${1:-bench}" in
 bench)
   timeout 80 python bench/topology.py --nodes 21 --batch-sizes 1024,4096,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
@@ -23,8 +24,8 @@ learn)
   BUDGET=${BUDGET:-250}
   for algo in ta_mappo mappo; do
     python -m tamarl_jax.cli train --config configs/train_simple_gpu.yaml --algo $algo --time-budget "$BUDGET" \
-      --out "/tmp/learn_$algo" > "$OUT/learn_$algo.log" 2>&1
-    grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "$OUT/learn_$algo.log" | tail -12
+      --out "/tmp/learn_$algo" > "/tmp/learn_$algo.log" 2>&1
+    grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "/tmp/learn_$algo.log" | tail -14
     for f in metrics.csv evals.csv results.json; do cp "/tmp/learn_$algo/$f" "$OUT/${algo}_$f" 2>/dev/null; done
   done
   cp /tmp/learn_ta_mappo/rollout.gif "$OUT/ta_mappo_rollout.gif" 2>/dev/null
