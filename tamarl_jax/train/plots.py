@@ -32,21 +32,11 @@ def reward_curve(path: str, rows: list[dict], key: str = "episode_return", title
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    updates = sorted({r["update"] for r in rows})
-    seeds = sorted({r["seed"] for r in rows})
-    val = np.full((len(seeds), len(updates)), np.nan)
-    steps = np.zeros(len(updates))
-    ui = {u: i for i, u in enumerate(updates)}
-    for r in rows:
-        val[seeds.index(r["seed"]), ui[r["update"]]] = r[key]
-        steps[ui[r["update"]]] = r["env_steps"]
-    ok = ~np.all(np.isnan(val), axis=0)
-    with np.errstate(all="ignore"):
-        mean = np.nanmean(val[:, ok], axis=0)
-        std = np.nanstd(val[:, ok], axis=0)
+    x, mean, std = _per_update(rows, key)
+    n_seeds = len({int(r["seed"]) for r in rows})
     fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
-    ax.plot(steps[ok], mean, label=f"mean of {len(seeds)} seeds")
-    ax.fill_between(steps[ok], mean - std, mean + std, alpha=0.3, label="+- 1 std")
+    ax.plot(x, mean, label=f"mean of {n_seeds} seeds")
+    ax.fill_between(x, mean - std, mean + std, alpha=0.3, label="+- 1 std")
     ax.set_xlabel("env steps per seed")
     ax.set_ylabel(key)
     ax.set_title(title)
