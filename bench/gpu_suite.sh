@@ -11,13 +11,13 @@ export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
 case "${1:-bench}" in
 bench)
-  timeout 80 python bench/topology.py --nodes 21 --batch-sizes 1024,4096,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
+  timeout 100 python bench/topology.py --nodes 21,41 --batch-sizes 1,1024,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
   grep -v '^{' "$OUT/topo.log" | tail -22
-  timeout 170 python bench/physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384,1024 --no-peer --budget-s 130 --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
+  timeout 160 python bench/physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384,1024 --no-peer --budget-s 120 --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
   grep -v '^{' "$OUT/phys.log" | tail -14
   timeout 130 python bench/env.py --batch-sizes 4096,1024 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
   tail -9 "$OUT/env.log"
-  timeout 150 python bench/train.py --scenarios simple,complex --seeds 1,4,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
+  timeout 140 python bench/train.py --scenarios simple,complex --seeds 1,4,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
   tail -14 "$OUT/train.log"
   ;;
 learn)
