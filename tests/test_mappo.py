@@ -12,7 +12,7 @@ from scipy.stats import norm
 
 from tamarl_jax.algos import MAPPOConfig, ValueNorm, gae, squashed_log_prob
 from tamarl_jax.algos import networks as nets
-from tamarl_jax.algos.mappo import Batch, ConfigError, _optimizer, ppo_update
+from tamarl_jax.algos.mappo import Batch, ConfigError, _optimizer, ppo_loss, ppo_update
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
@@ -134,10 +134,11 @@ def test_ppo_update_moves_policy_toward_rewarded_action():
         mean, log_std = actor.apply(params["actor"], obs)
         u, a, logp = nets.sample_squashed(k1, mean, log_std)
         r = -jnp.sum(jnp.square(a - a_star), -1)
-        v = vn.denormalize(critic.apply(params["critic"], gs, ids))
+        raw = critic.apply(params["critic"], gs, ids)
+        v = vn.denormalize(raw)
         adv, ret = gae(r[None], v[None], jnp.ones((1, b)), jnp.full((1, b), 0.99), jnp.zeros(b), 0.95)
         vn = vn.update(ret)
-        batch = Batch(obs=obs, global_state=gs, agent_id=ids, u=u, log_prob=logp, value=v, advantage=adv[0],
+        batch = Batch(obs=obs, global_state=gs, agent_id=ids, u=u, log_prob=logp, value_raw=raw, advantage=adv[0],
                       target=ret[0], status=jnp.zeros(b, jnp.int32))
         params, opt, info = ppo_update(cfg, actor, critic, tx, params, opt, vn, batch, k2)
         return (params, opt, vn), (jnp.mean(r), info["pg_loss"])
@@ -150,6 +151,34 @@ def test_ppo_update_moves_policy_toward_rewarded_action():
     assert np.all(np.isfinite(np.asarray(pg)))
     assert d1 < 0.35 * d0, (d0, d1)
     assert float(jnp.mean(rewards[-10:])) > float(jnp.mean(rewards[:10])) + 0.1
+
+
+def test_value_clip_is_centred_on_the_rollout_prediction():
+    """Before any step the critic's output equals the stored rollout output, so the clipped value
+    loss must equal the unclipped one even after the value normaliser has moved by many clip
+    widths (centring the clip on the re-normalised denormalised value would not)."""
+    cfg = MAPPOConfig(hidden=(8,), value_clip=0.2)
+    actor, critic = nets.Actor(2, hidden=cfg.hidden), nets.Critic(hidden=cfg.hidden)
+    b = 64
+    key = jax.random.PRNGKey(3)
+    obs = jax.random.normal(key, (b, 3))
+    gs = jax.random.normal(jax.random.fold_in(key, 1), (b, 4))
+    ids = jnp.ones((b, 1))
+    params = {"actor": actor.init(key, obs[:1]), "critic": critic.init(key, gs[:1], ids[:1])}
+    raw = critic.apply(params["critic"], gs, ids)
+    mean, log_std = actor.apply(params["actor"], obs)
+    u = mean
+    logp = nets.squashed_log_prob(mean, log_std, u)
+    vn = ValueNorm.init().update(jnp.full((b,), 5.0) + jax.random.normal(key, (b,)))
+    target = vn.denormalize(jax.random.normal(jax.random.fold_in(key, 2), (b,)))
+    batch = Batch(obs=obs, global_state=gs, agent_id=ids, u=u, log_prob=logp, value_raw=raw,
+                  advantage=jnp.linspace(-1, 1, b), target=target, status=jnp.zeros(b, jnp.int32))
+    _, clipped = ppo_loss(params, cfg, actor, critic, vn, batch)
+    _, plain = ppo_loss(params, dataclasses.replace(cfg, value_clip=0.0), actor, critic, vn, batch)
+    np.testing.assert_allclose(float(clipped["value_loss"]), float(plain["value_loss"]), rtol=1e-6)
+    g = lambda c: jax.grad(lambda p: ppo_loss(p, c, actor, critic, vn, batch)[0])(params)["critic"]
+    for a, b_ in zip(jax.tree.leaves(g(cfg)), jax.tree.leaves(g(dataclasses.replace(cfg, value_clip=0.0)))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b_), rtol=1e-5, atol=1e-7)
 
 
 @pytest.fixture(scope="module")

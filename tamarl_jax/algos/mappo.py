@@ -156,9 +156,12 @@ class Transition:
     """One rollout step of E envs and N arms (leading axes (T, E) once stacked).
 
     obs (E, N, O), global_state (E, G), u (E, N, A) pre-squash action, log_prob (E, N), value
-    (E, N) denormalised V(s_t), reward (E, N), done (E,), gamma (E,) discount of the step,
-    bootstrap (E, N) gamma * V(final pre-reset state) on truncated steps (else 0), status (E,)
-    topology status of s_t.
+    (E, N) denormalised V(s_t), value_raw (E, N) the critic's normalised output behind it (the
+    centre of the value clip), reward (E, N) with non-finite entries replaced by 0, done (E,),
+    gamma (E,) discount of the step, bootstrap (E, N) gamma * V(final pre-reset state) on
+    truncated steps (else 0; 0 where non-finite), nonfinite (E,) whether the step's rewards or
+    bootstrap were non-finite (a NaN physics step; counted in the metrics), status (E,) topology
+    status of s_t.
     """
 
     obs: jax.Array
@@ -166,10 +169,12 @@ class Transition:
     u: jax.Array
     log_prob: jax.Array
     value: jax.Array
+    value_raw: jax.Array
     reward: jax.Array
     done: jax.Array
     gamma: jax.Array
     bootstrap: jax.Array
+    nonfinite: jax.Array
     status: jax.Array
 
 
@@ -182,7 +187,7 @@ class Batch:
     agent_id: jax.Array
     u: jax.Array
     log_prob: jax.Array
-    value: jax.Array
+    value_raw: jax.Array
     advantage: jax.Array
     target: jax.Array
     status: jax.Array
@@ -239,7 +244,7 @@ def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Cri
     tgt = vn.normalize(mb.target)
     v_err = jnp.square(v - tgt)
     if cfg.value_clip > 0:
-        v_old = vn.normalize(mb.value)
+        v_old = mb.value_raw
         v_clipped = v_old + jnp.clip(v - v_old, -cfg.value_clip, cfg.value_clip)
         v_err = jnp.maximum(v_err, jnp.square(v_clipped - tgt))
     v_loss = 0.5 * jnp.mean(v_err)
@@ -301,10 +306,13 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     v_reset = jax.vmap(auto.reset)
     v_step = jax.vmap(env_step)
 
-    def values(params, vn, gs):
+    def raw_values(params, gs):
         ids = jnp.broadcast_to(eye, gs.shape[:-1] + (n, n))
         g = jnp.broadcast_to(gs[..., None, :], gs.shape[:-1] + (n, gs.shape[-1]))
-        return vn.denormalize(critic.apply(params["critic"], g, ids))
+        return critic.apply(params["critic"], g, ids)
+
+    def values(params, vn, gs):
+        return vn.denormalize(raw_values(params, gs))
 
     def init(key: jax.Array) -> TrainState:
         k_a, k_c, k_env, key = jax.random.split(key, 4)
@@ -325,7 +333,8 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         if hooks.action_filter is not None:
             act = hooks.action_filter(act, s)
         gs = s.info["global_state"]
-        v = values(params, vn, gs)
+        v_raw = raw_values(params, gs)
+        v = vn.denormalize(v_raw)
         status = s.pipeline_state.topo.status
         if cfg.dynamic_discount:
             gamma = dynamic_discount(status, topo_cfg)
@@ -334,13 +343,18 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         s2, final_gs = v_step(s, act)
         trunc = s2.info["truncated"]
         boot = (gamma * trunc)[:, None] * values(params, vn, final_gs)
-        tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, reward=s2.info["arm_rewards"],
-                        done=s2.done, gamma=gamma, bootstrap=boot, status=status)
+        reward = s2.info["arm_rewards"]
+        bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
+        reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
+        boot = jnp.where(jnp.isfinite(boot), boot, 0.0)
+        tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
+                        done=s2.done, gamma=gamma, bootstrap=boot, nonfinite=bad, status=status)
         ep_done = s2.info["episode_done"]
         ep = {k_: jnp.sum(ep_done * s2.info["episode_metrics"][k_]) for k_ in EPISODE_KEYS}
         ep["episode_entangle_events"] = jnp.sum(ep_done * s2.info["episode_metrics"]["episode_entangle_events"])
         ep["episodes"] = jnp.sum(ep_done)
-        ep["step_reward"] = jnp.mean(s2.info["arm_rewards"])
+        ep["step_reward"] = jnp.mean(reward)
+        ep["nonfinite_steps"] = jnp.sum(bad)
         return (params, vn, s2, key), (tr, ep)
 
     def update(ts: TrainState, _):
@@ -355,7 +369,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
         flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
         batch = Batch(obs=flat(traj.obs), global_state=flat(gs), agent_id=flat(ids), u=flat(traj.u),
-                      log_prob=flat(traj.log_prob), value=flat(traj.value), advantage=flat(adv), target=flat(ret),
+                      log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv), target=flat(ret),
                       status=flat(bt(traj.status)))
         key, k = jax.random.split(key)
         params, opt_state, info = ppo_update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k,
@@ -364,10 +378,11 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         count = sums.pop("episodes")
         step_reward = jnp.mean(ep["step_reward"])
         sums.pop("step_reward")
+        nonfinite = sums.pop("nonfinite_steps")
         nan = jnp.float32(jnp.nan)
         metrics = {k_: jnp.where(count > 0, v_ / jnp.maximum(count, 1), nan) for k_, v_ in sums.items()}
         steps = ts.env_steps + t * e
-        metrics.update(info, episodes=count, step_reward=step_reward, env_steps=steps, update=ts.update + 1,
+        metrics.update(info, episodes=count, step_reward=step_reward, nonfinite_steps=nonfinite, env_steps=steps, update=ts.update + 1,
                        value_mean=vn.stats()[0], value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]))
         ts = ts.replace(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,
                         update=ts.update + 1, env_steps=steps)

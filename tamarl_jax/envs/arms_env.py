@@ -28,7 +28,7 @@ from tamarl_jax.envs import observations as O
 from tamarl_jax.envs import rewards as R
 from tamarl_jax.envs import tasks as T
 from tamarl_jax.envs.config import EnvConfig, load, rod_params
-from tamarl_jax.envs.layout import Layout, sample_layout
+from tamarl_jax.envs.layout import Layout, n_obstacle_slots, sample_layout
 from tamarl_jax.envs.metrics import EpisodeStats, step_metrics, update_stats
 from tamarl_jax.envs.reach import ReachTable, reach_error, reach_table
 
@@ -87,7 +87,7 @@ class ArmsEnv(Env):
     @property
     def global_state_size(self) -> int:
         c = self.cfg
-        return O.global_size(c.n_arms, c.n_targets, self.p.n_nodes, c.obs_nodes, c.topology.aware)
+        return O.global_size(c.n_arms, c.n_targets, self.p.n_nodes, c.obs_nodes, n_obstacle_slots(c), c.topology.aware)
 
     @property
     def scheduler_action_shape(self) -> tuple[int, int]:

@@ -64,6 +64,12 @@ def _segment_distance(points, top, bottom_z):
     return jnp.sqrt(jnp.sum(d * d, -1))
 
 
+def n_obstacle_slots(cfg) -> int:
+    """Sphere slots of a layout: ``obstacles.count`` (at least ``obs_obstacles`` and 1), of which
+    the placed ones are ``active``."""
+    return max(cfg.obstacles.count, cfg.obs_obstacles, 1)
+
+
 def sample_layout(cfg: EnvConfig, key: jax.Array, table: ReachTable, arm_radius: float, arm_length: float,
                   arm_length_max: float) -> Layout:
     """Random layout for one episode (jit / vmap over ``key``)."""
@@ -80,7 +86,7 @@ def sample_layout(cfg: EnvConfig, key: jax.Array, table: ReachTable, arm_radius:
     targets = mounts[which] + jnp.stack([rad * jnp.cos(ang), rad * jnp.sin(ang), -depth], -1) + jitter
 
     o = cfg.obstacles
-    n_obs = max(o.count, cfg.obs_obstacles, 1)
+    n_obs = n_obstacle_slots(cfg)
     keys = jax.random.split(k_o, n_obs)
 
     def place(placed, inp):

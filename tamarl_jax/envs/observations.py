@@ -5,8 +5,9 @@ Per arm j, the local observation is, in order:
   own shape: ``obs_nodes`` nodes (evenly spaced, base excluded) relative to the base (3 each),
   their velocities (3 each), the arm's rest state (kappa_x, kappa_y, kappa_z per section over
   kappa_max / tau_max, section length over its nominal value),
-  task: assigned target relative to the tip (3), assigned flag, remaining work of the process
-  over its duration, the schedule-phase fraction,
+  task: assigned target relative to the tip (3), assigned flag, held flag (the tip stayed within
+  tolerance at every control step of the current schedule step, so this step's work counts),
+  remaining work of the process over its duration, the schedule-phase fraction,
   obstacles: the ``obs_obstacles`` nearest active spheres to the tip, each (centre - tip (3),
   radius), zeros where fewer exist,
   neighbours: every other arm's tip relative to this tip, in the order j+1, j+2, ... (mod N),
@@ -30,7 +31,7 @@ def node_indices(n_nodes: int, obs_nodes: int) -> np.ndarray:
 def local_size(n_arms: int, n_nodes: int, n_sections: int, obs_nodes: int, obs_obstacles: int, aware: bool) -> int:
     """Length of one arm's observation vector."""
     k = len(node_indices(n_nodes, obs_nodes))
-    size = 6 * k + 4 * n_sections + 6 + 4 * obs_obstacles + 3 * (n_arms - 1) + n_arms
+    size = 6 * k + 4 * n_sections + 7 + 4 * obs_obstacles + 3 * (n_arms - 1) + n_arms
     return size + (n_arms + 6 if aware else 0)
 
 
@@ -61,7 +62,8 @@ def local_observations(env, s) -> jax.Array:
     dur = jnp.maximum(jnp.asarray(env.spec.duration_array)[k, p_idx], 1)
     rem = jnp.where(has, s.tasks.remaining[k, p_idx] / dur, 0.0)
     phase = (s.t % cfg.schedule.control_steps) / cfg.schedule.control_steps
-    task = jnp.concatenate([rel_t, has[:, None].astype(tip.dtype), rem[:, None], jnp.full((n, 1), phase, tip.dtype)], -1)
+    task = jnp.concatenate([rel_t, has[:, None].astype(tip.dtype), s.held[:, None].astype(tip.dtype), rem[:, None],
+                            jnp.full((n, 1), phase, tip.dtype)], -1)
     parts = [shape, vel, rest.reshape(n, -1), task]
     if cfg.obs_obstacles > 0:
         ob = s.layout.obstacles
@@ -81,17 +83,18 @@ def local_observations(env, s) -> jax.Array:
     return jnp.concatenate(parts, axis=-1).astype(jnp.float32)
 
 
-def global_size(n_arms: int, n_targets: int, n_nodes: int, obs_nodes: int, aware: bool) -> int:
-    """Length of the global state vector."""
+def global_size(n_arms: int, n_targets: int, n_nodes: int, obs_nodes: int, n_obstacles: int, aware: bool) -> int:
+    """Length of the global state vector (``n_obstacles``: sphere slots of the layout)."""
     k = len(node_indices(n_nodes, obs_nodes))
-    size = 6 * k * n_arms + 3 * n_targets + 2 * n_targets + n_arms * (n_targets + 1) + 1
+    size = 6 * k * n_arms + 3 * n_targets + 2 * n_targets + n_arms * (n_targets + 1) + n_arms + 4 * n_obstacles + 2
     return size + (n_arms * (n_arms - 1) // 2 + n_arms + 5 if aware else 0)
 
 
 def global_state(env, s) -> jax.Array:
     """Global state for centralised critics: all arms' subsampled shapes and velocities, the
-    targets, per task its progress fraction and ready flag, the allocation one-hot, time left,
-    and with ``topology.aware`` the upper triangle of Lk, all Wr, |Br|, TP and status."""
+    targets, per task its progress fraction and ready flag, the allocation one-hot, the arms'
+    held flags, every obstacle slot (world-frame centre / L, radius / L; zeros when
+    inactive), time left, the schedule-phase fraction, and with ``topology.aware`` the upper triangle of Lk, all Wr, |Br|, TP and status."""
     p, cfg = env.p, env.cfg
     from tamarl_jax.envs import tasks as T
 
@@ -104,7 +107,11 @@ def global_state(env, s) -> jax.Array:
     ready = T.ready_mask(s.tasks, env.spec).astype(jnp.float32)
     alloc = jax.nn.one_hot(s.tasks.assignment + 1, cfg.n_targets + 1).reshape(-1)
     left = 1.0 - s.tasks.t / cfg.schedule.time_window
-    parts = [shape, vel, targets, prog, ready, alloc, jnp.asarray(left)[None]]
+    phase = (s.t % cfg.schedule.control_steps) / cfg.schedule.control_steps
+    ob = s.layout.obstacles
+    obst = jnp.where(ob.active[:, None], jnp.concatenate([ob.center, ob.radius[:, None]], -1) / L, 0.0)
+    parts = [shape, vel, targets, prog, ready, alloc, s.held.astype(jnp.float32), obst,
+             jnp.asarray(left)[None], jnp.asarray(phase)[None]]
     if cfg.topology.aware:
         iu = np.triu_indices(p.n_arms, 1)
         topo = s.topo
