@@ -15,9 +15,9 @@ bench)
   grep -v '^{' "$OUT/topo.log" | tail -22
   timeout 160 python bench/physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384,1024 --no-peer --budget-s 120 --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
   grep -v '^{' "$OUT/phys.log" | tail -14
-  timeout 130 python bench/env.py --batch-sizes 4096,1024 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
+  timeout 130 python bench/env.py --scenarios complex,simple,medium --batch-sizes 4096,1024 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
   tail -9 "$OUT/env.log"
-  timeout 140 python bench/train.py --scenarios simple,complex --seeds 1,4,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
+  timeout 140 python bench/train.py --scenarios simple,complex --algos ta_mappo,mappo --seeds 4,1,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
   tail -14 "$OUT/train.log"
   ;;
 learn)

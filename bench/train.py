@@ -68,9 +68,9 @@ def main(argv=None) -> None:
     hw = hardware()
     print(f"hardware: {hw}  devices: {jax.devices()}")
     rows = []
-    for scenario in [s for s in args.scenarios.split(",") if s]:
-        for algo in [a for a in args.algos.split(",") if a]:
-            for seeds in csv_ints(args.seeds):
+    for seeds in csv_ints(args.seeds):  # outermost, so a time-limited run covers every scenario and algo first
+        for scenario in [s for s in args.scenarios.split(",") if s]:
+            for algo in [a for a in args.algos.split(",") if a]:
                 r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs)
                 rows.append(r)
                 print(f"{scenario:8s} {algo:9s} seeds {seeds:3d} envs {args.num_envs:4d} T {args.rollout_len:3d} "
