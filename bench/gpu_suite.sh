@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU figures in one command, for the device machine (or any CUDA host with the package importable).
-#   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (~9 min)
+#   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (~7 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
 # Results go to $OUT (default ./gpu_out), at most 8 files: JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
@@ -11,13 +11,13 @@ export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
 case "${1:-bench}" in
 bench)
-  timeout 100 python bench/topology.py --nodes 21,41 --batch-sizes 1,1024,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
+  timeout 70 python bench/topology.py --nodes 21,41 --batch-sizes 1024,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
   grep -v '^{' "$OUT/topo.log" | tail -22
-  timeout 160 python bench/physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384,1024 --no-peer --budget-s 120 --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
+  timeout 125 python bench/physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384 --no-peer --budget-s 90 --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
   grep -v '^{' "$OUT/phys.log" | tail -14
-  timeout 130 python bench/env.py --scenarios complex,simple,medium --batch-sizes 4096,1024 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
+  timeout 110 python bench/env.py --scenarios complex,simple,medium --batch-sizes 4096 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
   tail -9 "$OUT/env.log"
-  timeout 140 python bench/train.py --scenarios simple,complex --algos ta_mappo,mappo --seeds 4,1,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
+  timeout 120 python bench/train.py --scenarios simple,complex --algos ta_mappo,mappo --seeds 4,1,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
   tail -14 "$OUT/train.log"
   ;;
 learn)

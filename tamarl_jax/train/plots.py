@@ -67,9 +67,11 @@ def _per_update(rows: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def compare_runs(path: str, run_dirs: list[str], labels: list[str] | None = None) -> dict:
-    """PNG comparing training runs (directories written by ``run_training``): training episode
-    return and the evaluation completion rate [%] against env steps per seed, mean +- one std over
-    seeds. Returns, per label, the final evaluation means (completion %, reward, entanglement %)."""
+    """PNG comparing training runs (directories written by ``run_training``): the full-reward
+    return of the training episodes (``episode_return_eval``: the same reward for every method,
+    topological penalty included, so runs with and without ``topology_reward`` compare) and the
+    evaluation completion rate [%] against env steps per seed, mean +- one std over seeds.
+    Returns, per label, the final evaluation means (completion %, reward, entanglement %)."""
     import os
 
     import matplotlib
@@ -86,7 +88,7 @@ def compare_runs(path: str, run_dirs: list[str], labels: list[str] | None = None
         for f in ("metrics.csv", "evals.csv"):
             if not os.path.exists(os.path.join(d, f)):
                 raise FileNotFoundError(f"{d}: no {f} (not a finished tamarl train output directory)")
-        x, m, s = _per_update(_read_csv(os.path.join(d, "metrics.csv")), "episode_return")
+        x, m, s = _per_update(_read_csv(os.path.join(d, "metrics.csv")), "episode_return_eval")
         (line,) = a1.plot(x, m, label=lab)
         a1.fill_between(x, m - s, m + s, alpha=0.25, color=line.get_color())
         ev = _read_csv(os.path.join(d, "evals.csv"))
@@ -98,8 +100,8 @@ def compare_runs(path: str, run_dirs: list[str], labels: list[str] | None = None
         summary[lab] = {k: float(np.mean(json.loads(last[k]))) for k in ("completion_rate", "eval_reward",
                                                                        "entanglement_rate")}
     a1.set_xlabel("env steps per seed")
-    a1.set_ylabel("training episode return")
-    a1.set_title("training return (mean +- std over seeds)")
+    a1.set_ylabel("episode return, full reward")
+    a1.set_title("training episodes (mean +- std over seeds)")
     a2.set_xlabel("env steps per seed")
     a2.set_ylabel("task completion [%]")
     a2.set_title("evaluation on fixed layouts")
