@@ -11,7 +11,7 @@ export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
 case "${1:-bench}" in
 bench)
-  timeout 70 python bench/topology.py --nodes 21,41 --batch-sizes 1024,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
+  timeout 60 python bench/topology.py --n-arms 10,4 --nodes 21,41 --batch-sizes 1024,4096,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
   grep -v '^{' "$OUT/topo.log" | tail -22
   timeout 125 python bench/physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384 --no-peer --budget-s 90 --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
   grep -v '^{' "$OUT/phys.log" | tail -14
