@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The GPU figures in one command, for the device machine (or any CUDA host with the package importable).
 #   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (~7 min)
+#   bench/gpu_suite.sh short   the headline cases of each benchmark only (~5 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
 # Results go to $OUT (default ./gpu_out), at most 8 files: JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
@@ -20,6 +21,16 @@ bench)
   timeout 120 python bench/train.py --scenarios simple,complex --algos ta_mappo,mappo --seeds 4,1,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
   tail -14 "$OUT/train.log"
   ;;
+short)
+  timeout 40 python bench/topology.py --n-arms 10 --nodes 21 --batch-sizes 1024,4096,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
+  grep -v '^{' "$OUT/topo.log" | tail -8
+  timeout 90 python bench/physics.py --scenarios complex,simple --batch-sizes 4096 --no-peer --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
+  grep -v '^{' "$OUT/phys.log" | tail -6
+  timeout 90 python bench/env.py --scenarios complex,simple --batch-sizes 4096 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
+  tail -5 "$OUT/env.log"
+  timeout 60 python bench/train.py --scenarios simple --algos ta_mappo --seeds 4 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
+  tail -4 "$OUT/train.log"
+  ;;
 learn)
   BUDGET=${BUDGET:-250}
   for algo in ta_mappo mappo; do
@@ -30,5 +41,5 @@ learn)
   done
   cp /tmp/learn_ta_mappo/rollout.gif "$OUT/ta_mappo_rollout.gif" 2>/dev/null
   ;;
-*) echo "usage: $0 bench|learn" >&2; exit 2 ;;
+*) echo "usage: $0 bench|short|learn" >&2; exit 2 ;;
 esac
