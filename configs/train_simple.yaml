@@ -1,6 +1,8 @@
 # Default TA-MAPPO run on the simple scenario (4 arms, 4 targets), sized for about 5 minutes
 # wall on a 2-core CPU (2 seeds x 8 envs x 32 steps x 80 updates = 20480 env steps per seed).
-# On a GPU raise seeds / num_envs / num_updates (see docs/training.md).
+# On a GPU raise seeds / num_envs / num_updates (see docs/training.md). lr is 3e-4, not Table 3's
+# 1e-4: at this budget (2,560 Adam steps) 1e-4 barely moves the policy; 3e-4 learned to reach
+# (single-seed CPU comparison of 1e-4, 3e-4 and 1e-3 in docs/training.md).
 algo: ta_mappo
 scenario: simple
 env: {}
@@ -10,7 +12,7 @@ mappo:
   num_updates: 80
   epochs: 4
   minibatch_size: 128
-  lr: 1.0e-4
+  lr: 3.0e-4
   gamma: 0.99
   gae_lambda: 0.95
   clip_eps: 0.10
