@@ -32,7 +32,7 @@ short)
   tail -4 "$OUT/train.log"
   ;;
 learn)
-  BUDGET=${BUDGET:-250}
+  BUDGET=${BUDGET:-230}
   for algo in ta_mappo mappo; do
     python -m tamarl_jax.cli train --config configs/train_simple_gpu.yaml --algo $algo --time-budget "$BUDGET" \
       --out "/tmp/learn_$algo" > "/tmp/learn_$algo.log" 2>&1
