@@ -91,6 +91,10 @@ def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
     assert res["updates"] == 2 and res["env_steps_per_seed"] == 128
     for k in ("entanglement_rate", "completion_rate", "idle_rate", "eval_reward", "c1_violations"):
         assert len(res["final_eval"][k]["per_seed"]) == 2
+    fe = res["final_eval"]
+    parts = [fe[f"reward_{t}"]["per_seed"] for t in ("local", "precision", "safety", "collab", "topo_local")]
+    np.testing.assert_allclose(np.sum(parts, axis=0), fe["eval_reward"]["per_seed"], rtol=1e-4, atol=1e-4)
+    assert all(v <= 0 for v in fe["reward_topo_local"]["per_seed"] + fe["reward_safety"]["per_seed"])
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [int(r["update"]) for r in rows] == [1, 1, 2, 2] and [int(r["seed"]) for r in rows] == [0, 1, 0, 1]
     assert ckpt.latest_step(str(out / "checkpoints")) == 2

@@ -11,26 +11,41 @@ from tamarl_jax.envs import eval_layouts
 EVAL_KEYS = ("completion_rate", "episode_entangled", "episode_entangle_events", "idle_rate", "episode_return",
              "episode_return_eval", "c1_violations", "c2_limited", "c3_violations", "nan")
 
+# Terms of the full arm reward (eq. 26) and their sign in it; see envs/rewards.py.
+ARM_TERMS = (("local", 1.0), ("precision", 1.0), ("safety", 1.0), ("collab", 1.0), ("topo_local", -1.0))
+
+
+def term_weights(env) -> dict:
+    """Signed weight of each eq. 26 term in the full (evaluation) arm reward of ``env``."""
+    w = env.cfg.reward
+    return {k: sign * float(getattr(w, k)) for k, sign in ARM_TERMS}
+
 
 def make_evaluator(trainer, n_episodes: int, seed: int):
     """jitted f(params batched over seeds) -> (metrics {key: (S, n_episodes)}, stacked
     pipeline states (T, ...) of seed 0 on layout 0). Each episode runs the mean action
     tanh(mu) from ``env.reset_to(layout_i)`` for ``max_episode_steps`` steps; its metrics are
-    those of the step where ``done`` first became 1."""
+    those of the step where ``done`` first became 1, plus ``reward_<term>``: each eq. 26 term's
+    signed, weighted contribution to ``episode_return_eval`` (mean over arms, summed over the
+    episode's steps; the contributions add up to it)."""
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
+    weights = term_weights(env)
 
     def episode(params, layout, key):
         s = env.reset_to(layout, key)
         final = {k: s.metrics[k] for k in EVAL_KEYS}
+        final.update({f"reward_{k}": jnp.zeros((), jnp.float32) for k in weights})
 
         def step(carry, _):
             s, final, seen = carry
             s2 = env.step(s, trainer.act(params, s.obs))
             first = (s2.done > 0) & ~seen
-            final = {k: jnp.where(first, s2.metrics[k], v) for k, v in final.items()}
-            return (s2, final, seen | (s2.done > 0)), s2.pipeline_state
+            new = {k: jnp.where(first, s2.metrics[k], final[k]) for k in EVAL_KEYS}
+            new.update({f"reward_{k}": final[f"reward_{k}"] + jnp.where(seen, 0.0, w * s2.metrics[f"r_{k}"])
+                        for k, w in weights.items()})
+            return (s2, new, seen | (s2.done > 0)), s2.pipeline_state
 
         (_, final, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool)), None, env.max_episode_steps)
         return final, traj
@@ -61,6 +76,7 @@ def summarize(per_seed: dict) -> dict:
         "c3_violations": m["c3_violations"].mean(1),
         "nan_rate": 100 * m["nan"].mean(1),
     }
+    out.update({k: m[k].mean(1) for k in m if k.startswith("reward_")})
     return {k: [float(x) for x in v] for k, v in out.items()}
 
 
