@@ -1,35 +1,37 @@
 #!/usr/bin/env bash
 # The GPU figures in one command, for the device machine (or any CUDA host with the package importable).
-#   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (~7 min)
-#   bench/gpu_suite.sh short   the headline cases of each benchmark only (~5 min)
+#   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (time limits sum to ~7 min)
+#   bench/gpu_suite.sh short   the headline case of each benchmark only (time limits sum to ~5 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
 # Results go to $OUT (default ./gpu_out), at most 8 files: JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
+# Not yet run on a GPU: no device machine could be started in the sessions that wrote it.
 set -u
 OUT=${OUT:-gpu_out}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
+
+# run NAME SECONDS SCRIPT ARGS...: one benchmark under a time limit, JSON and log to $OUT, table to stdout.
+run() {
+  local name=$1 limit=$2 script=$3
+  shift 3
+  timeout "$limit" python "bench/$script" "$@" --out "$OUT/$name.json" > "$OUT/$name.log" 2>&1
+  grep -v '^{' "$OUT/$name.log" | tail -22
+}
+
 case "${1:-bench}" in
 bench)
-  timeout 60 python bench/topology.py --n-arms 10,4 --nodes 21,41 --batch-sizes 1024,4096,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
-  grep -v '^{' "$OUT/topo.log" | tail -22
-  timeout 125 python bench/physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384 --no-peer --budget-s 90 --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
-  grep -v '^{' "$OUT/phys.log" | tail -14
-  timeout 110 python bench/env.py --scenarios complex,simple,medium --batch-sizes 4096 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
-  tail -9 "$OUT/env.log"
-  timeout 120 python bench/train.py --scenarios simple,complex --algos ta_mappo,mappo --seeds 4,1,16 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
-  tail -14 "$OUT/train.log"
+  run topo 60 topology.py --n-arms 10,4 --nodes 21,41 --batch-sizes 1024,4096,16384 --peer-batch 0
+  run phys 125 physics.py --scenarios complex,simple,medium --batch-sizes 4096,16384 --no-peer --budget-s 90
+  run env 110 env.py --scenarios complex,simple,medium --batch-sizes 4096
+  run train 120 train.py --scenarios simple,complex --algos ta_mappo,mappo --seeds 4,1,16 --num-envs 256 --updates 2
   ;;
 short)
-  timeout 40 python bench/topology.py --n-arms 10 --nodes 21 --batch-sizes 1024,4096,16384 --peer-batch 0 --out "$OUT/topo.json" > "$OUT/topo.log" 2>&1
-  grep -v '^{' "$OUT/topo.log" | tail -8
-  timeout 90 python bench/physics.py --scenarios complex,simple --batch-sizes 4096 --no-peer --out "$OUT/phys.json" > "$OUT/phys.log" 2>&1
-  grep -v '^{' "$OUT/phys.log" | tail -6
-  timeout 90 python bench/env.py --scenarios complex,simple --batch-sizes 4096 --out "$OUT/env.json" > "$OUT/env.log" 2>&1
-  tail -5 "$OUT/env.log"
-  timeout 60 python bench/train.py --scenarios simple --algos ta_mappo --seeds 4 --num-envs 256 --updates 2 --out "$OUT/train.json" > "$OUT/train.log" 2>&1
-  tail -4 "$OUT/train.log"
+  run topo 40 topology.py --n-arms 10 --nodes 21 --batch-sizes 1024,4096,16384 --peer-batch 0
+  run phys 90 physics.py --scenarios complex,simple --batch-sizes 4096 --no-peer
+  run env 90 env.py --scenarios complex,simple --batch-sizes 4096
+  run train 60 train.py --scenarios simple --algos ta_mappo --seeds 4 --num-envs 256 --updates 2
   ;;
 learn)
   BUDGET=${BUDGET:-230}

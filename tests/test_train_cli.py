@@ -116,15 +116,13 @@ def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
 
 def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
-    bad.write_text("algo: ta_mappo\nmappo: {clip_eps: 2.0}\n")
-    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
-    assert "mappo.clip_eps must be in (0, 1)" in capsys.readouterr().err
-    bad.write_text("mappo: {learning_rate: 0.1}\n")
-    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
-    assert "unknown field mappo.learning_rate" in capsys.readouterr().err
-    bad.write_text("run: {eval_every: 3, chunk_updates: 2}\n")
-    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
-    assert "run.eval_every must be a multiple" in capsys.readouterr().err
+    for text, message in [("algo: ta_mappo\nmappo: {clip_eps: 2.0}\n", "mappo.clip_eps must be in (0, 1)"),
+                          ("mappo: {learning_rate: 0.1}\n", "unknown field mappo.learning_rate"),
+                          ("run: {eval_every: 3, chunk_updates: 2}\n", "run.eval_every must be a multiple"),
+                          ("run: {max_wall_s: -1}\n", "run.max_wall_s must be a number of seconds >= 0")]:
+        bad.write_text(text)
+        assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+        assert message in capsys.readouterr().err
     assert main(["train", "--config", str(tmp_path / "missing.yaml")]) == 2
     assert "config file not found" in capsys.readouterr().err
     with pytest.raises(SystemExit):
@@ -135,9 +133,6 @@ def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
     assert "--seeds must be a positive integer" in capsys.readouterr().err
     assert main(["train", "--config", TINY, "--time-budget", "-5", "--out", str(tmp_path / "o")]) == 2
     assert "--time-budget must be a positive number of seconds" in capsys.readouterr().err
-    bad.write_text("run: {max_wall_s: -1}\n")
-    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
-    assert "run.max_wall_s must be a number of seconds >= 0" in capsys.readouterr().err
     assert main(["eval", "--checkpoint", str(tmp_path / "nothing")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

@@ -159,9 +159,8 @@ class Transition:
     (E, N) denormalised V(s_t), value_raw (E, N) the critic's normalised output behind it (the
     centre of the value clip), reward (E, N) with non-finite entries replaced by 0, done (E,),
     gamma (E,) discount of the step, bootstrap (E, N) gamma * V(final pre-reset state) on
-    truncated steps (else 0; 0 where non-finite), nonfinite (E,) whether the step's rewards or
-    bootstrap were non-finite (a NaN physics step; counted in the metrics), status (E,) topology
-    status of s_t.
+    truncated steps (else 0; 0 where non-finite; such steps, from a NaN physics step, are counted
+    in the ``nonfinite_steps`` metric), status (E,) topology status of s_t.
     """
 
     obs: jax.Array
@@ -174,7 +173,6 @@ class Transition:
     done: jax.Array
     gamma: jax.Array
     bootstrap: jax.Array
-    nonfinite: jax.Array
     status: jax.Array
 
 
@@ -348,7 +346,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
         boot = jnp.where(jnp.isfinite(boot), boot, 0.0)
         tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
-                        done=s2.done, gamma=gamma, bootstrap=boot, nonfinite=bad, status=status)
+                        done=s2.done, gamma=gamma, bootstrap=boot, status=status)
         ep_done = s2.info["episode_done"]
         ep = {k_: jnp.sum(ep_done * s2.info["episode_metrics"][k_]) for k_ in EPISODE_KEYS}
         ep["episode_entangle_events"] = jnp.sum(ep_done * s2.info["episode_metrics"]["episode_entangle_events"])
@@ -369,8 +367,8 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
         flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
         batch = Batch(obs=flat(traj.obs), global_state=flat(gs), agent_id=flat(ids), u=flat(traj.u),
-                      log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv), target=flat(ret),
-                      status=flat(bt(traj.status)))
+                      log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv),
+                      target=flat(ret), status=flat(bt(traj.status)))
         key, k = jax.random.split(key)
         params, opt_state, info = ppo_update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k,
                                              hooks.aux_loss)
@@ -382,7 +380,8 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         nan = jnp.float32(jnp.nan)
         metrics = {k_: jnp.where(count > 0, v_ / jnp.maximum(count, 1), nan) for k_, v_ in sums.items()}
         steps = ts.env_steps + t * e
-        metrics.update(info, episodes=count, step_reward=step_reward, nonfinite_steps=nonfinite, env_steps=steps, update=ts.update + 1,
+        metrics.update(info, episodes=count, step_reward=step_reward, nonfinite_steps=nonfinite, env_steps=steps,
+                       update=ts.update + 1,
                        value_mean=vn.stats()[0], value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]))
         ts = ts.replace(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,
                         update=ts.update + 1, env_steps=steps)

@@ -41,6 +41,11 @@ def _topo_block(topo, n_arms: int, c1: float):
     return jnp.concatenate([topo.lk, topo.wr[:, None], jnp.broadcast_to(shared, (n_arms, 5))], axis=-1)
 
 
+def schedule_phase(env, s) -> jax.Array:
+    """Fraction of the current schedule step elapsed (control steps done / control steps per step)."""
+    return (s.t % env.cfg.schedule.control_steps) / env.cfg.schedule.control_steps
+
+
 def local_observations(env, s) -> jax.Array:
     """(N, local_size) observations of every arm in env state ``s``."""
     p, cfg = env.p, env.cfg
@@ -61,7 +66,7 @@ def local_observations(env, s) -> jax.Array:
     p_idx = jnp.minimum(cur, env.spec.p_max - 1)
     dur = jnp.maximum(jnp.asarray(env.spec.duration_array)[k, p_idx], 1)
     rem = jnp.where(has, s.tasks.remaining[k, p_idx] / dur, 0.0)
-    phase = (s.t % cfg.schedule.control_steps) / cfg.schedule.control_steps
+    phase = schedule_phase(env, s)
     task = jnp.concatenate([rel_t, has[:, None].astype(tip.dtype), s.held[:, None].astype(tip.dtype), rem[:, None],
                             jnp.full((n, 1), phase, tip.dtype)], -1)
     parts = [shape, vel, rest.reshape(n, -1), task]
@@ -94,7 +99,8 @@ def global_state(env, s) -> jax.Array:
     """Global state for centralised critics: all arms' subsampled shapes and velocities, the
     targets, per task its progress fraction and ready flag, the allocation one-hot, the arms'
     held flags, every obstacle slot (world-frame centre / L, radius / L; zeros when
-    inactive), time left, the schedule-phase fraction, and with ``topology.aware`` the upper triangle of Lk, all Wr, |Br|, TP and status."""
+    inactive), time left, the schedule-phase fraction, and with ``topology.aware`` the upper
+    triangle of Lk, all Wr, |Br|, TP and status."""
     p, cfg = env.p, env.cfg
     from tamarl_jax.envs import tasks as T
 
@@ -107,7 +113,7 @@ def global_state(env, s) -> jax.Array:
     ready = T.ready_mask(s.tasks, env.spec).astype(jnp.float32)
     alloc = jax.nn.one_hot(s.tasks.assignment + 1, cfg.n_targets + 1).reshape(-1)
     left = 1.0 - s.tasks.t / cfg.schedule.time_window
-    phase = (s.t % cfg.schedule.control_steps) / cfg.schedule.control_steps
+    phase = schedule_phase(env, s)
     ob = s.layout.obstacles
     obst = jnp.where(ob.active[:, None], jnp.concatenate([ob.center, ob.radius[:, None]], -1) / L, 0.0)
     parts = [shape, vel, targets, prog, ready, alloc, s.held.astype(jnp.float32), obst,

@@ -173,7 +173,8 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
 
         save_rollout(env, unstack(traj, every), os.path.join(out, "rollout.gif"))
         files.append("rollout.gif")
-    results = {"config": cfg_dict, "updates": done_updates, "updates_planned": total, "stopped_early": stopped, "env_steps_per_seed": int(np.asarray(state.env_steps)[0]),
+    results = {"config": cfg_dict, "updates": done_updates, "updates_planned": total, "stopped_early": stopped,
+               "env_steps_per_seed": int(np.asarray(state.env_steps)[0]),
                "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
                "final_eval": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": v}
                               for k, v in summ.items()},
