@@ -2,13 +2,16 @@
 
 For each scenario and batch size B, times a jitted ``lax.scan`` of T steps of
 ``VmapWrapper(AutoResetWrapper(env))`` under uniform random actions generated inside the program,
-and reports environment steps per second (B * T / seconds) and compile time.
+and reports environment steps per second (B * T / seconds) and compile time; the same environment
+on the reference physics model (``RodParams.reference()``, the earlier explicit 21-node model) is
+timed in the same process and printed as a ratio.
 Run: ``python bench/env.py [--scenarios simple,medium,complex] [--batch-sizes ...] [--out f.json]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 
@@ -20,6 +23,7 @@ from common import csv_ints, hardware, time_compiled, write_json  # noqa: E402
 
 from tamarl_jax.envs import make_env  # noqa: E402
 from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper  # noqa: E402
+from tamarl_jax.physics import RodParams  # noqa: E402
 
 
 def rollout_program(env, steps: int):
@@ -47,21 +51,35 @@ def main(argv=None) -> dict:
     ap.add_argument("--batch-sizes", default="1,16,128")
     ap.add_argument("--steps", type=int, default=20, help="control steps per timed call")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--no-reference", action="store_true", help="skip the reference physics model")
     args = ap.parse_args(argv)
     hw = hardware()
     print(f"# environment benchmark on {hw['device']} ({hw['backend']}), JAX {hw['jax']}, {hw['cpu_count']} CPU cores")
-    print(f"{'scenario':>8} {'arms':>4} {'batch':>6} {'steps':>5} {'compile_s':>9} {'s/call':>8} {'env-steps/s':>12}")
+    print(f"{'scenario':>8} {'arms':>4} {'batch':>6} {'steps':>5} {'compile_s':>9} {'s/call':>8} {'env-steps/s':>12}"
+          f" {'reference':>10} {'ratio':>6}")
+    ref_fields = dataclasses.asdict(RodParams.reference())
+    ref_over = {k: ref_fields[k] for k in ("n_nodes", "integrator", "forces", "rot_inertia_scale", "substeps",
+                                          "contact_interval")}
     rows = []
     for name in args.scenarios.split(","):
         env = make_env(name)
         run = rollout_program(env, args.steps)
+        ref_run = None if args.no_reference else rollout_program(make_env(name, physics=ref_over), args.steps)
         for b in csv_ints(args.batch_sizes):
             keys = jax.random.split(jax.random.PRNGKey(0), b)
             compile_s, per_call = time_compiled(run, keys, repeats=3, min_seconds=0.0)
             rate = b * args.steps / per_call
-            rows.append({"scenario": name, "n_arms": env.n_arms, "batch": b, "steps": args.steps, "compile_s": compile_s,
-                         "seconds_per_call": per_call, "env_steps_per_s": rate, "substeps": env.p.n_substeps})
-            print(f"{name:>8} {env.n_arms:>4} {b:>6} {args.steps:>5} {compile_s:>9.1f} {per_call:>8.3f} {rate:>12.0f}")
+            row = {"scenario": name, "n_arms": env.n_arms, "batch": b, "steps": args.steps, "compile_s": compile_s,
+                   "seconds_per_call": per_call, "env_steps_per_s": rate, "substeps": env.p.n_substeps}
+            tail = ""
+            if ref_run is not None:
+                _, ref_call = time_compiled(ref_run, keys, repeats=1, min_seconds=0.0)
+                row["reference_env_steps_per_s"] = b * args.steps / ref_call
+                row["ratio_vs_reference"] = rate / row["reference_env_steps_per_s"]
+                tail = f" {row['reference_env_steps_per_s']:>10.0f} {row['ratio_vs_reference']:>5.1f}x"
+            rows.append(row)
+            print(f"{name:>8} {env.n_arms:>4} {b:>6} {args.steps:>5} {compile_s:>9.1f} {per_call:>8.3f} {rate:>12.0f}"
+                  + tail, flush=True)
     result = {"hardware": hw, "rows": rows}
     write_json(args.out, result)
     return result

@@ -1,6 +1,8 @@
 """Benchmark of the rod physics: environment control steps per second for the simple (4 arms),
-medium (6) and complex (10) scenarios over batch sizes, with compile time, and PyElastica simulating
-the same arms for the same simulated time as the peer (simulated seconds per wall second, ratio).
+medium (6) and complex (10) scenarios over batch sizes, with compile time; the reference model
+(``RodParams.reference()``: the earlier explicit 21-node model) timed in the same process on the
+same layouts, printed as a ratio; and PyElastica simulating the same arms for the same simulated
+time as the external peer (simulated seconds per wall second, ratio).
 
 Plain JAX (imports only jax, numpy and tamarl_jax.physics); PyElastica is optional.
 
@@ -128,6 +130,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=10, help="timed control steps per configuration")
     ap.add_argument("--peer-time", type=float, default=1.0, help="simulated seconds for PyElastica")
     ap.add_argument("--no-peer", action="store_true")
+    ap.add_argument("--no-reference", action="store_true", help="skip the in-process reference model")
+    ap.add_argument("--reference-steps", type=int, default=0,
+                    help="timed control steps of the (slow) reference model; 0: steps / 4, at least 2")
     ap.add_argument("--out", default=None)
     ap.add_argument("--budget-s", type=float, default=0.0,
                     help="skip (and report) the remaining configurations once this many seconds have passed; 0: no limit")
@@ -157,9 +162,17 @@ def main(argv=None) -> int:
                 continue
             r = bench_jax(p, ws, bases, obst, b, args.steps)
             info["runs"][b] = r
-            print(f"{name:8s} batch {b:6d}: {r['env_steps_per_s']:12.1f} env steps/s  "
-                  f"compile {r['compile_s']:6.1f} s  sim {r['sim_s_per_wall_s']:10.2f} s/s  "
-                  f"blowups {r['blowups']} overflow {r['contact_overflow']}", flush=True)
+            line = (f"{name:8s} batch {b:6d}: {r['env_steps_per_s']:12.1f} env steps/s  "
+                    f"compile {r['compile_s']:6.1f} s  sim {r['sim_s_per_wall_s']:10.2f} s/s  "
+                    f"blowups {r['blowups']} overflow {r['contact_overflow']}")
+            if not args.no_reference:
+                ref = physics.RodParams.reference(n_arms=n_arms)
+                rr = bench_jax(ref, ws, physics.default_bases(ref, ws), obst, b,
+                               args.reference_steps or max(2, args.steps // 4))
+                r["reference"] = rr
+                r["ratio_vs_reference"] = r["env_steps_per_s"] / rr["env_steps_per_s"]
+                line += f"  | reference {rr['env_steps_per_s']:9.1f} env steps/s, ratio {r['ratio_vs_reference']:5.1f}x"
+            print(line, flush=True)
         if peer_ok:
             pe = bench_peer(p, n_arms, args.peer_time)
             done = [r for r in info["runs"].values() if "sim_s_per_wall_s" in r]

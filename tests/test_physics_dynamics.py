@@ -1,5 +1,7 @@
-"""Dynamics: energy decay, contact without pass-through, many arms under random actions."""
+"""Dynamics: conservative forces, energy, resting contact, friction, action = reaction, no strand
+passage, many arms under random actions, agreement with a fine reference."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -7,44 +9,88 @@ from tamarl_jax import physics
 from tamarl_jax.physics import validate
 
 
+def test_closed_form_loads_and_hessian_match_finite_differences_float64():
+    r = validate.force_check()  # forces/torques vs central differences of the energy; Hessian vs those of the forces
+    assert r["force_err"] < 1e-6 and r["torque_err"] < 1e-6, r
+    assert r["hessian_err"] < 1e-5, r  # measured 4e-8 .. 1e-7 (difference step 1e-6)
+
+
+def test_undamped_arm_conserves_energy_and_earlier_loads_do_not():
+    r = validate.energy_conservation(t_end=4.0)
+    assert r["error"] < 3e-4, r  # measured 7e-5 of the peak kinetic energy over 10 s
+    old = validate.energy_conservation(t_end=4.0, forces="pyelastica")
+    assert old["error"] > 0.01, old  # the PyElastica-style loads gain energy
+
+
 def test_energy_decays_monotonically_and_rod_comes_to_rest():
-    r = validate.energy_decay(n_nodes=11, steps=140)
+    r = validate.energy_decay(steps=140)
     assert r["error"] < 1e-3, r
     assert r["final_speed"] < 1e-3, r
     assert r["energy_end"] < r["energy_start"]
 
 
+def test_resting_contact_of_two_arms_comes_to_rest():
+    r = validate.resting_contact("pair")
+    assert r["error"] < 0.01, r  # measured 0.5 mm/s after 4 s
+    assert r["pass_gap"], r
+
+
+def test_arm_resting_against_a_sphere_comes_to_rest():
+    r = validate.resting_contact("sphere")
+    assert r["error"] < 0.01, r
+    assert r["pass_gap"], r
+
+
+def test_friction_sticks_below_the_cone_and_slides_above():
+    stick = validate.friction(0.5)
+    assert stick["error"] < 1e-3, stick  # measured 0.7 mm over 2 s
+    slide = validate.friction(2.0)
+    assert slide["slip_m"] > 0.01, slide
+
+
+def test_arm_arm_contact_impulses_are_equal_and_opposite():
+    r = validate.action_reaction()
+    assert r["active_contacts"] > 5, r
+    assert r["error"] < 1e-5, r
+
+
 def test_arms_driven_into_each_other_do_not_pass_through():
-    r = validate.arm_collision(steps=30)
+    r = validate.arm_collision()
     assert r["min_gap_over_r"] > -0.05, r
     assert r["max_lk_jump"] < 0.5, r
-    assert r["speed_limited_node_substeps"] > 0  # driven at the speed limit
+    assert r["command_limited_arm_substeps"] > 0  # the rate limit acted, the guard did not
+    assert r["guard_node_substeps"] == 0
 
 
 def test_without_contact_the_same_arms_pass_through():
-    r = validate.arm_collision(steps=30, contact=False)
+    r = validate.arm_collision(contact=False)
     assert r["min_gap_over_r"] < -1.0, r
     assert r["max_lk_jump"] > 0.5, r
 
 
 def test_arm_driven_into_sphere_does_not_pass_through():
-    r = validate.sphere_collision(steps=30)
+    r = validate.sphere_collision()
     assert r["min_gap_over_r"] > -0.05, r
     assert r["max_contact_force_N"] > 0.1
 
 
 def test_ten_arms_random_actions_no_nan_deterministic():
-    r = validate.random_arms(n_arms=10, n_nodes=21, steps=30)
+    r = validate.random_arms(n_arms=10, steps=40)
     assert r["error"] == 0, r
     assert r["deterministic"]
+    assert r["guard_fraction"] < 0.01, r
     m = r["metrics"]
     assert m["c2_max_speed_after"] <= 0.3 * (1 + 1e-5)
-    assert m["c2_limited_count"] > 0 and m["c2_limited_amount"] > 0
     assert all(np.isfinite(v) for k, v in m.items() if k != "min_obstacle_gap")
 
 
+def test_trajectories_match_the_fine_reference():
+    r = validate.trajectories(n_arms=2, t_end=1.5, seeds=(0,))
+    assert r["error"] < 0.005, r  # measured 0.19 % of L over 3 s, 4 arms
+
+
 def test_metrics_count_constraint_violations():
-    p = physics.RodParams(n_arms=1, n_nodes=11)
+    p = physics.RodParams(n_arms=1)
     base = physics.hanging_bases(jnp.zeros((1, 3)))
     s = physics.init_state(p, base)
     obst = physics.Obstacles(center=jnp.array([[0.0, 0.0, -0.25], [0.0, 0.0, -0.1]]),
@@ -52,7 +98,7 @@ def test_metrics_count_constraint_violations():
     ws = physics.Workspace(lo=jnp.array([-1.0, -1.0, -0.3]), hi=jnp.array([1.0, 1.0, 0.01]))
     _, m = physics.step(p, s, jnp.zeros((1, p.action_size)), obst, ws)
     assert int(m.c1_obstacle_violations) >= 1       # node(s) inside the active sphere only
-    assert int(m.c1_workspace_violations) >= 4      # nodes below z = -0.3 after one step
+    assert int(m.c1_workspace_violations) >= 3      # nodes below z = -0.3 (pushed back by the wall)
     assert int(m.c1_violations) == int(m.c1_obstacle_violations) + int(m.c1_workspace_violations)
     assert float(m.min_obstacle_gap) < 0
     bent = s.replace(rest=s.rest.at[..., 0].set(2 * p.kappa_max))

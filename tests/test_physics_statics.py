@@ -1,4 +1,4 @@
-"""Static validation against analytic solutions and PyElastica (small sizes; full size in
+"""Static validation against independent solutions (small sizes; full size in
 ``python -m tamarl_jax.physics.validate``)."""
 
 import jax
@@ -9,37 +9,41 @@ from tamarl_jax import physics
 from tamarl_jax.physics import validate
 
 
-def test_cantilever_tip_deflection_matches_euler_bernoulli():
-    r = validate.cantilever(n_nodes=11)
-    assert r["error"] < 0.03, r
+def test_large_deflection_cantilever_matches_reissner_bvp():
+    r = validate.cantilever_large()  # measured 0.79 % of L at 10 nodes
+    assert r["error"] < 0.01, r
+
+
+def test_stiff_cantilever_matches_timoshenko():
+    r = validate.cantilever()  # measured 1.1 % of the deflection at 10 nodes
+    assert r["error"] < 0.02, r
 
 
 def test_cantilever_float64():
     with jax.enable_x64(True):
-        r = validate.cantilever(n_nodes=11, dtype=jnp.float64)
-    assert r["error"] < 0.03, r
+        r = validate.cantilever(dtype=jnp.float64)
+    assert r["error"] < 0.02, r
     assert r["residual_speed"] < 1e-4
 
 
+def test_refinement_is_second_order():
+    r = validate.refinement(sizes=(5, 9, 17))  # 4, 8, 16 elements: observed orders about 2.0
+    assert min(r["observed_orders"]) > 1.8, r
+
+
 def test_constant_curvature_command_gives_arc():
-    r = validate.arc(n_nodes=11, a=0.7)
-    assert r["error"] < 0.03, r
+    r = validate.arc(a=0.7)
+    assert r["error"] < 0.01, r
 
 
 def test_twist_command_gives_commanded_twist():
-    r = validate.twist(n_nodes=11, a=0.8)
-    assert r["error"] < 0.03, r
+    r = validate.twist(a=0.8)
+    assert r["error"] < 0.015, r
     assert r["tip_offset_m"] < 1e-3  # pure twist does not bend a straight rod
 
 
-def test_discretisation_refinement_converges():
-    r = validate.refinement(sizes=(6, 11, 21))
-    assert r["error"] < 1.0, r
-    assert r["cantilever_err_vs_timoshenko"][-1] < 0.01
-
-
 def test_static_shape_is_an_equilibrium_of_step():
-    p = physics.RodParams(n_arms=1, n_nodes=11)
+    p = physics.RodParams(n_arms=1)
     base = physics.hanging_bases(jnp.zeros((1, 3)))
     cmd = jnp.zeros(p.action_size).at[0::4].set(0.6).at[3].set(0.5)
     x = physics.static_shape(p, cmd, physics.BasePose(base.position[0], base.rotation[0]))
@@ -55,6 +59,6 @@ def test_static_shape_is_an_equilibrium_of_step():
 
 
 def test_static_shape_matches_pyelastica():
-    r = validate.pyelastica(n_nodes=11, t_end=1.5)
+    r = validate.pyelastica(n_nodes=10, t_end=1.5)
     assert r["error"] is not None
     assert r["error"] < 0.02, r

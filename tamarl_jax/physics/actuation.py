@@ -51,3 +51,32 @@ def rest_geometry(p: RodParams, rest: jnp.ndarray):
     k = per_elem[..., :3]
     kappa_hat = jnp.concatenate([k[..., :1, :], 0.5 * (k[..., 1:, :] + k[..., :-1, :])], -2)
     return l_hat, lv_hat, kappa_hat
+
+
+def tip_speed_bound(p: RodParams, rest: jnp.ndarray, delta: jnp.ndarray) -> jnp.ndarray:
+    """Kinematic bound (..., ) [m] of how far any node of an arm moves when its rest state (..., S, 4)
+    changes by ``delta`` (..., S, 4): a change of section s's curvature/twist by |dk| rotates
+    everything beyond the section's start by at most |dk| l_s, a length change dl_s shifts it by
+    |dl_s| and turns it by |kappa_s| |dl_s|; a rotation by phi moves a point at arc distance d by at
+    most phi d, with d <= the arm's rest length beyond the section's start."""
+    l = rest[..., 3]
+    start = jnp.cumsum(l, -1) - l
+    lever = jnp.sum(l, -1, keepdims=True) - start
+    dk = jnp.sqrt(jnp.sum(delta[..., :3] ** 2, -1))
+    k = jnp.sqrt(jnp.sum(rest[..., :3] ** 2, -1))
+    dl = jnp.abs(delta[..., 3])
+    return jnp.sum((dk * l + k * dl) * lever + dl, -1)
+
+
+def rate_limited_lag(p: RodParams, rest: jnp.ndarray, command: jnp.ndarray, dt: float):
+    """First-order lag of the rest state towards ``command`` over ``dt`` [s], with the step scaled
+    down (per arm, direction kept) so that :func:`tip_speed_bound` / dt stays below
+    ``command_speed`` x ``v_max`` (C2 by the command, not by clipping the dynamics). Returns the new
+    rest state and a bool (...,) per arm telling whether the rate limit acted."""
+    target = lag(p, rest, command, dt)
+    delta = target - rest
+    bound = tip_speed_bound(p, rest, delta)
+    cap = p.command_speed * p.v_max * dt
+    over = bound > cap
+    scale = jnp.where(over, cap / jnp.where(over, bound, 1.0), 1.0)
+    return rest + delta * scale[..., None, None], over

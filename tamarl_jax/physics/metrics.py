@@ -36,6 +36,7 @@ class PhysicsMetrics:
     c2_limited_count: jnp.ndarray
     c2_limited_amount: jnp.ndarray
     c2_max_speed_after: jnp.ndarray
+    c2_command_limited: jnp.ndarray
     c3_curvature_violations: jnp.ndarray
     c3_max_curvature: jnp.ndarray
     c3_torsion_violations: jnp.ndarray
@@ -74,6 +75,7 @@ def measure(p: RodParams, x, v, kappa, l, base_pos, obst, ws, sub) -> PhysicsMet
         c2_limited_count=sub["limited_count"],
         c2_limited_amount=sub["limited_amount"],
         c2_max_speed_after=jnp.max(speed),
+        c2_command_limited=sub["command_limited"],
         c3_curvature_violations=jnp.sum(kb > p.kappa_max).astype(jnp.int32),
         c3_max_curvature=jnp.max(kb),
         c3_torsion_violations=jnp.sum(kz > p.tau_max).astype(jnp.int32),

@@ -25,25 +25,34 @@ class RodParams:
     E [Pa], ``shear_modulus`` G [Pa] (None: E / 3, Poisson ratio 0.5), ``density`` [kg/m^3].
     Damping: ``damping`` [1/s] exponential decay rate of node velocities, ``rot_damping`` [1/s]
     of element angular velocities (PyElastica's AnalyticalLinearDamper, uniform protocol).
-    ``rot_inertia_scale`` multiplies the elements' mass second moment of inertia (1 = physical).
+    ``rot_inertia_scale`` multiplies the elements' rotary inertia (1 = physical).
 
     Actuation (per section): commanded curvature |(kappa_x, kappa_y)| <= ``kappa_max`` [1/m], twist
     |kappa_z| <= ``tau_max`` [1/m], arm rest length in [``length_min``, ``length_max``] [m]; the rest
     state follows the command with time constant ``lag_time`` [s]. ``v_max`` [m/s] is the node speed
-    limit (C2).
+    limit (C2). With the implicit integrator the rest state's rate is limited so that a kinematic
+    bound of the tip speed it causes stays below ``command_speed`` x v_max; node speeds above v_max
+    are then clamped only as a counted last-resort guard (``speed_guard``; off: not clamped, only
+    measured).
 
-    Contact: penalty stiffness ``contact_stiffness`` [N/m], normal damping ``contact_damping``
-    [N s/m], Coulomb ``friction`` coefficient, ``contact_candidates`` arm-arm candidate segments and
-    ``obstacle_candidates`` spheres kept per segment by the broadphase (once per control step). Contact forces are evaluated every
-    ``contact_interval`` substeps and held in between (0: chosen from the contact frequency, see
-    :attr:`n_contact_interval`).
-
-    Integration: ``control_hz`` control steps per second, ``substeps`` symplectic position-Verlet
-    substeps per control step (0: chosen from the stability estimate :meth:`stable_dt`).
+    Integrator: ``"implicit"`` (default): linearly implicit Euler with the exact Hessian of the
+    elastic energy (refreshed every control step) and a per-rod block-tridiagonal solve,
+    ``substeps`` per control step (0: 4); contact by velocity-level non-penetration with Coulomb
+    ``friction``, ``contact_iterations`` Jacobi iterations per substep, at most ``contact_pairs``
+    arm-arm segment pairs and ``obstacle_pairs`` segment-sphere pairs per environment (0: 6 and 4
+    per arm). ``"explicit"``: the earlier model kept as the speed reference (:meth:`reference`),
+    symplectic position Verlet (``substeps`` 0: from :meth:`stable_dt`), penalty contact of stiffness
+    ``contact_stiffness`` [N/m], damping ``contact_damping`` [N s/m], ``contact_candidates`` /
+    ``obstacle_candidates`` per segment, evaluated every ``contact_interval`` substeps (0: from the
+    contact frequency), node speeds clamped to v_max every substep.
+    ``contact`` False switches every contact off (control runs). ``control_hz`` control steps per
+    second. ``forces``: ``"energy"`` (default) internal loads
+    are the exact gradient of the elastic energy; ``"pyelastica"`` (explicit only) the earlier
+    PyElastica-style loads, kept for the reference.
     """
 
     n_arms: int = 4
-    n_nodes: int = 21
+    n_nodes: int = 10
     n_sections: int = 3
     length: float = 0.5
     radius: float = 0.02
@@ -53,7 +62,8 @@ class RodParams:
     gravity: float = 9.81
     damping: float = 2.0
     rot_damping: float = 2.0
-    rot_inertia_scale: float = 4.0
+    rot_inertia_scale: float = 1.0
+    bend_inertia_scale: float = 1.0
     kappa_max: float = 8.0
     tau_max: float = 4.0
     length_min: float = 0.4
@@ -69,6 +79,26 @@ class RodParams:
     control_hz: float = 20.0
     substeps: int = 0
     courant: float = 0.8
+    integrator: str = "implicit"
+    forces: str = "energy"
+    command_speed: float = 1.0
+    speed_guard: bool = True
+    geometric_stiffness: bool = True
+    contact_follow: bool = True
+    contact: bool = True
+    contact_iterations: int = 8
+    contact_pairs: int = 0
+    obstacle_pairs: int = 0
+
+    @classmethod
+    def reference(cls, **overrides) -> "RodParams":
+        """The earlier model, kept as the speed and behaviour reference: 21 nodes, explicit position
+        Verlet at 96 substeps per control step, PyElastica-style loads, rotary inertia x4, penalty
+        contact every 2 substeps, node speeds clamped to v_max."""
+        base = dict(n_nodes=21, integrator="explicit", forces="pyelastica", rot_inertia_scale=4.0, substeps=96,
+                    contact_interval=2)
+        base.update(overrides)
+        return cls(**base)
 
     def __post_init__(self) -> None:
         _check("n_arms", self.n_arms, 1, 4096)
@@ -84,6 +114,7 @@ class RodParams:
         _check("damping", self.damping, 0.0, 1e6)
         _check("rot_damping", self.rot_damping, 0.0, 1e6)
         _check("rot_inertia_scale", self.rot_inertia_scale, 1.0, 1e6)
+        _check("bend_inertia_scale", self.bend_inertia_scale, 1.0, 1e6)
         _check("kappa_max", self.kappa_max, 0.0, 1e4)
         _check("tau_max", self.tau_max, 0.0, 1e4)
         _check("length_min", self.length_min, 0.0, self.length, lo_open=True)
@@ -99,7 +130,18 @@ class RodParams:
         _check("control_hz", self.control_hz, 0.0, 1e5, lo_open=True)
         _check("substeps", self.substeps, 0, 10**6)
         _check("courant", self.courant, 0.0, 1.0, lo_open=True)
-        for name in ("n_arms", "n_nodes", "n_sections", "contact_candidates", "contact_interval", "obstacle_candidates", "substeps"):
+        if self.integrator not in ("implicit", "explicit"):
+            raise ValueError(f"RodParams.integrator={self.integrator!r} must be 'implicit' or 'explicit'")
+        if self.forces not in ("energy", "pyelastica"):
+            raise ValueError(f"RodParams.forces={self.forces!r} must be 'energy' or 'pyelastica'")
+        if self.forces == "pyelastica" and self.integrator != "explicit":
+            raise ValueError("RodParams.forces='pyelastica' needs integrator='explicit'")
+        _check("command_speed", self.command_speed, 0.0, 1.0, lo_open=True)
+        _check("contact_iterations", self.contact_iterations, 1, 1000)
+        _check("contact_pairs", self.contact_pairs, 0, 10**6)
+        _check("obstacle_pairs", self.obstacle_pairs, 0, 10**6)
+        for name in ("n_arms", "n_nodes", "n_sections", "contact_candidates", "contact_interval", "obstacle_candidates",
+                     "substeps", "contact_iterations", "contact_pairs", "obstacle_pairs"):
             if int(getattr(self, name)) != getattr(self, name):
                 raise ValueError(f"RodParams.{name}={getattr(self, name)!r} must be an integer")
 
@@ -137,20 +179,13 @@ class RodParams:
         return self.density * self.area * self.gravity
 
     def stable_dt(self) -> float:
-        """Largest substep [s] the explicit scheme is run at: ``courant`` x the smallest period bound
-        of the stiffest discrete modes (axial wave h/c, shear-rotation and bend-rotation of one
-        element, bending of the node chain), evaluated at the shortest rest element length."""
-        h = self.length_min / self.n_elems
-        rho, E, G, r = self.density, self.youngs_modulus, self.G, self.radius
-        c_axial = math.sqrt(E / rho)
-        w_axial = 2.0 * c_axial / h
-        j = self.rot_inertia_scale
-        w_shear = math.sqrt((27.0 / 28.0) * G * self.area * 4.0 / (rho * self.second_moment * j))
-        w_bend_rot = 2.0 * math.sqrt(E / (rho * j)) / h
-        w_rot = math.sqrt(w_shear**2 + w_bend_rot**2)
-        w_bend = math.sqrt(E * self.second_moment / (rho * self.area)) * (2.0 / h) ** 2
-        w = max(w_axial, w_rot, w_bend)
-        return self.courant * 2.0 / w
+        """Largest substep [s] of the explicit scheme: ``courant`` x 2 / omega_max, with omega_max the
+        highest natural frequency of the discrete rod (generalised eigenvalue of the energy Hessian
+        and the mass matrix, straight arm at the shortest rest length, clamped; see
+        :func:`tamarl_jax.physics.modes.highest_frequency`)."""
+        from tamarl_jax.physics.modes import highest_frequency
+
+        return self.courant * 2.0 / highest_frequency(self)
 
     @property
     def contact_omega(self) -> float:
@@ -164,6 +199,8 @@ class RodParams:
         """Substeps between contact evaluations: the largest k with contact_omega k dt <= 1.5 (inside
         the stability bound 2 of a spring integrated with its force held over k dt), dividing
         n_substeps."""
+        if self.integrator == "implicit":
+            return 1
         k = min(self._contact_k(self.dt), self.n_substeps)
         while self.n_substeps % k:
             k -= 1
@@ -178,10 +215,12 @@ class RodParams:
 
     @property
     def n_substeps(self) -> int:
-        """Substeps per control step: ``substeps`` if set, else the smallest multiple of the contact
-        interval with dt <= stable_dt()."""
+        """Substeps per control step: ``substeps`` if set; else 4 for the implicit integrator and, for
+        the explicit one, the smallest multiple of the contact interval with dt <= stable_dt()."""
         if self.substeps:
             return int(self.substeps)
+        if self.integrator == "implicit":
+            return 4
         k = self._contact_k(self.stable_dt())
         return k * max(1, math.ceil(self.control_dt / (k * self.stable_dt())))
 

@@ -19,8 +19,8 @@ def relax(p, state: RodState, command, tol: float, max_time: float, chunk_time: 
     """Run the contact-free dynamics of ``state`` holding ``command`` (N, S, 4) until the largest node
     speed is below ``tol`` [m/s] or ``max_time`` [s] of simulated time passed. Returns the state and
     the final largest node speed."""
-    n_chunk = max(1, int(round(chunk_time / p.dt)))
-    n_max = max(1, int(round(max_time / (n_chunk * p.dt))))
+    n_chunk = max(1, int(round(chunk_time / p.control_dt)))  # control steps per convergence check
+    n_max = max(1, int(round(max_time / (n_chunk * p.control_dt))))
     obst = Obstacles.empty(1, state.x.dtype)
     big = jnp.full((3,), 1e6, state.x.dtype)
     ws = Workspace(lo=-big, hi=big)
@@ -29,10 +29,15 @@ def relax(p, state: RodState, command, tol: float, max_time: float, chunk_time: 
         i, _, speed = c
         return (i < n_max) & (speed > tol)
 
+    def control(s, _):
+        s, m = advance(p, s, command, obst, ws, p.n_substeps, use_contact=False)
+        return s, m.nan
+
     def body(c):
         i, s, _ = c
-        s, m = advance(p, s, command, obst, ws, n_chunk, use_contact=False)
-        return i + 1, s, jnp.where(m.nan, -1.0, m.c2_max_speed_after).astype(s.x.dtype)
+        s, nan = jax.lax.scan(control, s, None, length=n_chunk)
+        speed = jnp.sqrt(jnp.max(jnp.sum(s.v * s.v, -1)))
+        return i + 1, s, jnp.where(jnp.any(nan), -1.0, speed).astype(s.x.dtype)
 
     _, state, speed = jax.lax.while_loop(cond, body, (0, state, jnp.asarray(jnp.inf, state.x.dtype)))
     return state, speed
@@ -40,7 +45,8 @@ def relax(p, state: RodState, command, tol: float, max_time: float, chunk_time: 
 
 @functools.partial(jax.jit, static_argnums=(0, 3, 4))
 def _static(p, command, base: BasePose, tol, max_time):
-    q = dataclasses.replace(p, n_arms=1, damping=max(p.damping, 5.0), rot_damping=max(p.rot_damping, 5.0))
+    q = dataclasses.replace(p, n_arms=1, damping=max(p.damping, 5.0), rot_damping=max(p.rot_damping, 5.0),
+                            speed_guard=True)
     cmd = action_to_command(q, command[None])
     x, Q = straight_arms(q, base, cmd)
     s = RodState(x=x, v=jnp.zeros_like(x), Q=Q, omega=jnp.zeros(Q.shape[:-1], x.dtype), rest=cmd,

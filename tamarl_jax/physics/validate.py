@@ -1,6 +1,7 @@
 """Validation cases of the rod model against independent truth; ``python -m
-tamarl_jax.physics.validate`` runs them at full size and prints one JSON object
-{case: {"error": ..., "bound": ..., "pass": ...}}. The tests run the same cases at small size."""
+tamarl_jax.physics.validate`` runs them at the default size, prints a one-screen summary to stderr
+and one JSON object {case: {"error": ..., "bound": ..., "pass": ...}} to stdout. The tests run the
+same cases at small size. Every error is defined in its case's docstring."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from tamarl_jax import physics
+from tamarl_jax.physics import blocktri, bvp, contact, reference, rod
+from tamarl_jax.physics import state as pstate
 from tamarl_jax.topology import linking_number
-from tamarl_jax.physics import reference
 
 
 def _horizontal_base(dtype):
@@ -28,23 +30,70 @@ def _hanging_base(dtype):
     return physics.BasePose(position=jnp.zeros((3,), dtype), rotation=jnp.diag(jnp.array([1.0, -1.0, -1.0], dtype)))
 
 
-def cantilever(n_nodes: int = 21, dtype=jnp.float32) -> dict:
-    """Horizontal cantilever under its own weight (E = 5e7 Pa, tip deflection ~3 % of L): static tip
-    deflection vs the Euler-Bernoulli value w L^4 / (8 E I). Error relative to that value."""
+def _batched(base):
+    return physics.BasePose(position=base.position[None], rotation=base.rotation[None])
+
+
+def _big_ws(dtype, top: float = 10.0):
+    return physics.Workspace(lo=jnp.full((3,), -10.0, dtype), hi=jnp.array([10.0, 10.0, top], dtype))
+
+
+def _run(p, state, act, obst, ws, steps):
+    """``steps`` control steps holding ``act``; returns the final state and per-step (x, metrics)."""
+    @jax.jit
+    def go(state):
+        def body(s, _):
+            s, m = physics.step(p, s, act, obst, ws)
+            return s, (s.x, m)
+
+        return jax.lax.scan(body, state, None, length=steps)
+
+    return go(state)
+
+
+def cantilever_large(n_nodes: int = 10, dtype=jnp.float32) -> dict:
+    """Horizontal cantilever under its own weight at the operating stiffness (E = 1e6 Pa,
+    w L^3 / EI = 13.5, tip sagging 0.77 L): static tip position against the planar Reissner-rod
+    boundary-value solution (:mod:`tamarl_jax.physics.bvp`, scipy solve_bvp, extensible and
+    shearable like the discrete rod). Error: tip distance / L."""
+    p = physics.RodParams(n_arms=1, n_nodes=n_nodes, damping=5.0, rot_damping=5.0)
+    x, res = physics.static_shape(p, jnp.zeros(p.action_size, dtype), _horizontal_base(dtype), tol=1e-5,
+                                  return_residual=True)
+    ref = bvp.cantilever_bvp(p.length, p.radius, p.youngs_modulus, p.G, p.density, p.gravity)
+    tip = np.asarray(x[-1], np.float64)[[0, 2]]
+    err = float(np.linalg.norm(tip - np.asarray(ref["tip"])) / p.length)
+    return dict(error=err, bound=0.01, tip_m=tip.tolist(), bvp_tip_m=list(ref["tip"]),
+                residual_speed=float(res))
+
+
+def cantilever(n_nodes: int = 10, dtype=jnp.float32) -> dict:
+    """Horizontal cantilever under its own weight, stiff (E = 5e7 Pa, tip deflection ~3 % of L):
+    static tip deflection vs Timoshenko's w L^4 / (8 E I) + w L^2 / (2 k G A) (linear theory with
+    shear, k = 27/28). Error relative to that value."""
     p = physics.RodParams(n_arms=1, n_nodes=n_nodes, youngs_modulus=5e7, damping=30.0, rot_damping=30.0)
-    x, res = physics.static_shape(p, jnp.zeros(p.action_size, dtype), _horizontal_base(dtype), tol=1e-4,
+    x, res = physics.static_shape(p, jnp.zeros(p.action_size, dtype), _horizontal_base(dtype), tol=1e-5,
                                   return_residual=True)
     delta = -float(x[-1, 2])
-    exact = p.line_weight * p.length**4 / (8.0 * p.bending_stiffness)
-    shear = p.line_weight * p.length**2 / (2.0 * (27.0 / 28.0) * p.G * p.area)
-    return dict(error=abs(delta / exact - 1.0), bound=0.03, tip_deflection_m=delta, euler_bernoulli_m=exact,
-                timoshenko_m=exact + shear, residual_speed=float(res))
+    exact = bvp.timoshenko_tip(p.length, p.radius, p.youngs_modulus, p.G, p.density, p.gravity)
+    eb = p.line_weight * p.length**4 / (8.0 * p.bending_stiffness)
+    return dict(error=abs(delta / exact - 1.0), bound=0.03, tip_deflection_m=delta, timoshenko_m=exact,
+                euler_bernoulli_m=eb, residual_speed=float(res))
 
 
-def arc(n_nodes: int = 21, a: float = 0.5, dtype=jnp.float32) -> dict:
+def refinement(sizes=(6, 11, 21, 41), dtype=jnp.float32) -> dict:
+    """Observed order of convergence of the large-deflection cantilever tip (against the BVP
+    solution) as the element count doubles: error = 2 - the smallest observed order, bound 0.2
+    (order >= 1.8)."""
+    errs = [cantilever_large(n, dtype)["error"] for n in sizes]
+    orders = [float(np.log2(errs[i] / errs[i + 1])) for i in range(len(sizes) - 1)]
+    return dict(error=max(0.0, 2.0 - min(orders)), bound=0.2, sizes=list(sizes), tip_err_over_L=errs,
+                observed_orders=orders)
+
+
+def arc(n_nodes: int = 10, a: float = 0.5, dtype=jnp.float32) -> dict:
     """Gravity off, constant curvature command kappa = a kappa_max on all sections: node positions
     vs the exact circular arc of that curvature tangent to the base (max distance / L), and the
-    curvature of the circle through the last three... measured as the mean discrete curvature."""
+    curvature of the circle through the first, middle and last node vs the command."""
     p = physics.RodParams(n_arms=1, n_nodes=n_nodes, gravity=0.0, damping=5.0, rot_damping=5.0)
     cmd = jnp.zeros(p.action_size, dtype).at[0::4].set(a)
     x = np.asarray(physics.static_shape(p, cmd, _hanging_base(dtype), tol=1e-5), np.float64)
@@ -61,7 +110,7 @@ def arc(n_nodes: int = 21, a: float = 0.5, dtype=jnp.float32) -> dict:
                 curvature_fit=k_fit, curvature_cmd=k)
 
 
-def twist(n_nodes: int = 21, a: float = 0.5, dtype=jnp.float32) -> dict:
+def twist(n_nodes: int = 10, a: float = 0.5, dtype=jnp.float32) -> dict:
     """Gravity off, twist command kappa_z = a tau_max: rotation angle of the last element's frame
     about the axis vs a tau_max (L - h / 2) (the frame sits at the element midpoint), relative."""
     p = physics.RodParams(n_arms=1, n_nodes=n_nodes, gravity=0.0, damping=5.0, rot_damping=5.0)
@@ -85,7 +134,7 @@ def twist(n_nodes: int = 21, a: float = 0.5, dtype=jnp.float32) -> dict:
                 tip_offset_m=tip_dev)
 
 
-def energy_decay(n_nodes: int = 21, steps: int = 120, dtype=jnp.float32) -> dict:
+def energy_decay(n_nodes: int = 10, steps: int = 120, dtype=jnp.float32) -> dict:
     """Soft horizontal cantilever released straight under gravity, no actuation: total energy
     (kinetic + elastic + gravitational) sampled every control step must not increase (error: largest
     step-to-step increase relative to the energy released) and the arm must come to rest (final
@@ -111,18 +160,277 @@ def energy_decay(n_nodes: int = 21, steps: int = 120, dtype=jnp.float32) -> dict
                 rest=bool(rest < 1e-3), energy_start=E[0], energy_end=E[-1], pass_rest=rest < 1e-3)
 
 
-def refinement(sizes=(11, 21, 41), dtype=jnp.float32) -> dict:
-    """Cantilever deflection and arc position errors at increasing node counts: errors must decrease
-    (error: largest ratio err(finer) / err(coarser), bound 1)."""
-    c = [cantilever(n, dtype)["tip_deflection_m"] for n in sizes]
+def energy_conservation(n_nodes: int = 10, t_end: float = 10.0, forces: str = "energy", dtype=jnp.float64) -> dict:
+    """Undamped, contact-free horizontal cantilever released straight under gravity, integrated by
+    the symplectic explicit scheme at half its stable substep for ``t_end`` seconds: largest drift of
+    the total energy (kinetic + elastic + gravitational) from its initial value, relative to the
+    peak kinetic energy. A conservative force field keeps it bounded at O(dt^2); ``forces =
+    "pyelastica"`` runs the earlier, non-conservative loads for comparison."""
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
+        with jax.enable_x64(True):
+            return energy_conservation(n_nodes, t_end, forces, dtype)
+    q = physics.RodParams(n_arms=1, n_nodes=n_nodes, damping=0.0, rot_damping=0.0, integrator="explicit",
+                          forces=forces, v_max=1e3, contact_stiffness=0.0)
+    n_sub = 2 * int(np.ceil(q.control_dt / q.stable_dt()))
+    p = dataclasses.replace(q, substeps=n_sub)
+    bp = _batched(_horizontal_base(dtype))
+    state = physics.init_state(p, bp)
+    obst = physics.Obstacles.empty(1, dtype)
+    ws = _big_ws(dtype)
+    steps = int(round(t_end / p.control_dt))
+
+    @jax.jit
+    def go(state):
+        def body(s, _):
+            s, _m = physics.advance(p, s, s.command, obst, ws, p.n_substeps, use_contact=False)
+            mat = rod.material(p, dtype)
+            return s, (physics.total_energy(p, s)[0], physics.kinetic_energy(s.v, s.omega, mat)[0])
+
+        return jax.lax.scan(body, state, None, length=steps)
+
+    E0 = float(physics.total_energy(p, state)[0])
+    _, (E, K) = go(state)
+    E, K = np.asarray(E, np.float64), np.asarray(K, np.float64)
+    drift = float(np.max(np.abs(E - E0)) / np.max(K))
+    return dict(error=drift, bound=1e-3, forces=forces, substeps=n_sub, dt_s=p.dt, peak_kinetic_J=float(np.max(K)),
+                final_drift=float((E[-1] - E0) / np.max(K)))
+
+
+def force_check(n_nodes: int = 10, seed: int = 0) -> dict:
+    """In float64 at a random bent, stretched and twisted configuration: the closed-form forces and
+    torques against central finite differences of the elastic energy (step 1e-6), and the
+    closed-form Hessian blocks against the symmetric part of central differences of the loads.
+    Error: largest relative deviation."""
+    from tamarl_jax.physics import hessian
+    from tamarl_jax.physics.actuation import rest_geometry
+
+    with jax.enable_x64(True):
+        f64 = jnp.float64
+        p = physics.RodParams(n_arms=1, n_nodes=n_nodes)
+        rng = np.random.default_rng(seed)
+        base = physics.hanging_bases(jnp.zeros((1, 3), f64))
+        rest = physics.action_to_command(p, jnp.asarray(rng.uniform(-1, 1, (1, p.action_size)), f64))
+        x, Q = pstate.straight_arms(p, base, rest)
+        x = x + jnp.asarray(rng.normal(0, 0.01, x.shape), f64).at[:, 0].set(0.0)
+        Q = rod.matmul3(rod.rotation_exp(jnp.asarray(rng.normal(0, 0.2, Q.shape[:-1]), f64)), Q)
+        l_hat, lv_hat, kappa_hat = rest_geometry(p, rest)
+        mat = rod.material(p, f64)
+        Qb = jnp.swapaxes(base.rotation, -1, -2)
+
+        def U(x, th):
+            return float(jnp.sum(rod.rod_elastic_energy(x, rod.matmul3(rod.rotation_exp(th), Q), Qb, l_hat, lv_hat,
+                                                        kappa_hat, mat)))
+
+        F, tau = rod.internal_loads(x, Q, Qb, l_hat, lv_hat, kappa_hat, mat)
+        h = 1e-6
+        th0 = jnp.zeros(Q.shape[:-1], f64)
+        Ffd = np.zeros(x.shape)
+        tfd = np.zeros(th0.shape)
+        for i in range(1, p.n_nodes):
+            for c in range(3):
+                e = jnp.zeros_like(x).at[0, i, c].set(h)
+                Ffd[0, i, c] = -(U(x + e, th0) - U(x - e, th0)) / (2 * h)
+        for k in range(p.n_elems):
+            for c in range(3):
+                e = th0.at[0, k, c].set(h)
+                tfd[0, k, c] = -(U(x, e) - U(x, -e)) / (2 * h)
+        ef = float(np.max(np.abs(np.asarray(F)[:, 1:] - Ffd[:, 1:])) / np.max(np.abs(Ffd)))
+        et = float(np.max(np.abs(np.asarray(tau) - tfd)) / np.max(np.abs(tfd)))
+        D, L = hessian.hessian_blocks(x, Q, Qb, l_hat, lv_hat, kappa_hat, mat)
+        H = np.asarray(blocktri.dense(D[0], L[0]))
+
+        def loads_vec(x, th):
+            Fx, tq = rod.internal_loads(x, rod.matmul3(rod.rotation_exp(th), Q), Qb, l_hat, lv_hat, kappa_hat, mat)
+            return np.asarray(jnp.concatenate([Fx[0, 1:], tq[0]], -1)).reshape(-1)
+
+        Hfd = np.zeros_like(H)
+        for k in range(p.n_elems):
+            for c in range(6):
+                if c < 3:
+                    e = jnp.zeros_like(x).at[0, k + 1, c].set(h)
+                    col = -(loads_vec(x + e, th0) - loads_vec(x - e, th0)) / (2 * h)
+                else:
+                    e = th0.at[0, k, c - 3].set(h)
+                    col = -(loads_vec(x, e) - loads_vec(x, -e)) / (2 * h)
+                Hfd[:, 6 * k + c] = col
+        # the torque at exp(-[theta]x) Q is the derivative along a rotation composed after theta, so
+        # the differenced Jacobian carries an antisymmetric Lie-bracket part; the Hessian is its
+        # symmetric part
+        Hfd = 0.5 * (Hfd + Hfd.T)
+        eh = float(np.max(np.abs(H - Hfd)) / np.max(np.abs(Hfd)))
+    return dict(error=max(ef, et, eh), bound=1e-6, force_err=ef, torque_err=et, hessian_err=eh)
+
+
+def resting_contact(kind: str = "pair", t_end: float = 5.0, dtype=jnp.float32) -> dict:
+    """Resting contact with the speed guard off. ``pair``: two straight hanging arms whose bases are
+    2 r - 0.5 mm apart, zero command. ``sphere``: a hanging arm bent (0.3 kappa_max) against a
+    sphere (r = 5 cm) that overlaps its straight pose by 0.5 mm. Error: largest node speed over the
+    last second (after 4 s) [m/s], bound 1 cm/s; ``pass_gap``: no interpenetration beyond 5 % of r
+    at any substep."""
+    if kind == "pair":
+        p = physics.RodParams(n_arms=2, speed_guard=False)
+        d = 2 * p.radius - 5e-4
+        base = physics.hanging_bases(jnp.array([[0.0, 0.0, 0.0], [d, 0.0, 0.0]], dtype))
+        act = jnp.zeros((2, p.action_size), dtype)
+        obst = physics.Obstacles.empty(1, dtype)
+    else:
+        p = physics.RodParams(n_arms=1, speed_guard=False)
+        base = physics.hanging_bases(jnp.zeros((1, 3), dtype))
+        R = 0.05
+        obst = physics.Obstacles(center=jnp.array([[R + p.radius - 5e-4, 0.0, -0.35]], dtype),
+                                 radius=jnp.array([R], dtype), active=jnp.array([True]))
+        act = jnp.zeros((1, p.action_size), dtype).at[0, 1::4].set(0.3)
+    state = physics.init_state(p, base)
+    steps = int(round(t_end / p.control_dt))
+    _, (_, m) = _run(p, state, act, obst, _big_ws(dtype, 0.01), steps)
+    tail = int(round(1.0 / p.control_dt))
+    speed = float(np.max(np.asarray(m.c2_max_speed)[-tail:]))
+    gap = np.asarray(m.min_arm_gap if kind == "pair" else m.min_obstacle_gap)
+    min_gap = float(np.min(gap))
+    return dict(error=speed, bound=0.01, kind=kind, min_gap_over_r=min_gap / p.radius,
+                pass_gap=min_gap > -0.05 * p.radius,
+                final_contact_force_N=float(np.asarray(m.max_contact_force)[-1]))
+
+
+def action_reaction(n_arms: int = 6, seed: int = 0) -> dict:
+    """Random crossing arms (bases 3 cm apart, random bends) and random node velocities: one
+    velocity-level contact solve (arm-arm only). The arms' total momentum change must vanish:
+    error = |sum_i m_i dv_i| / sum_c |impulse_c| (float32 rounding), bound 1e-5."""
+    p = physics.RodParams(n_arms=n_arms)
+    rng = np.random.default_rng(seed)
+    pos = np.stack([0.03 * np.arange(n_arms), rng.normal(0, 0.01, n_arms), np.zeros(n_arms)], -1)
+    base = physics.hanging_bases(jnp.asarray(pos, jnp.float32))
+    rest = physics.action_to_command(p, jnp.asarray(rng.uniform(-1, 1, (n_arms, p.action_size)), jnp.float32))
+    x, _ = pstate.straight_arms(p, base, pstate.neutral_rest(p, n_arms, jnp.float32))
+    x = x + jnp.asarray(rng.normal(0, 0.01, x.shape), jnp.float32).at[:, 0].set(0.0)
+    v = jnp.asarray(rng.normal(0, 0.2, x.shape), jnp.float32).at[:, 0].set(0.0)
+    del rest
+    mat = rod.material(p)
+    pairs, ok, overflow = contact.arm_pairs(p, x)
+    obst = physics.Obstacles.empty(1)
+    opairs, ook, _ = contact.obstacle_pairs(p, x, obst)
+    cs = contact.narrowphase(p, x, pairs, ok, opairs, ook, obst)
+    inv_mass = jnp.broadcast_to(1.0 / mat.mass, (p.n_arms, p.n_nodes)).at[:, 0].set(0.0)
+    ws = _big_ws(jnp.float32)
+    v2, ln, lt, _ = contact.solve(p, cs, x, v, inv_mass, p.dt, ws, p.contact_iterations)
+    # clamped nodes do not move; the clamp takes their share, so count impulses, not momenta
+    P = np.asarray(ln)[:, None] * np.asarray(cs.n) + np.asarray(lt)
+    w = np.asarray(jnp.where(cs.active[:, None], cs.w, 0.0))
+    total = np.sum(w.sum(-1)[:, None] * P, 0)
+    scale = float(np.sum(np.linalg.norm(P, axis=-1)))
+    dp = np.asarray((v2 - v) * mat.mass[None, :, None])[:, 1:].sum((0, 1))
+    return dict(error=float(np.linalg.norm(total) / max(scale, 1e-30)), bound=1e-5,
+                active_contacts=int(np.sum(np.asarray(cs.active) & (np.asarray(ln) > 0))),
+                impulse_sum_N_s=scale, momentum_change_free_nodes=dp.tolist(), overflow=int(overflow))
+
+
+def friction(ratio: float = 0.5, settle: float = 2.0, dtype=jnp.float32) -> dict:
+    """A horizontal arm (E = 1e6) sags onto a sphere (r = 10 cm) whose contact normal is tilted
+    sideways by alpha with tan(alpha) = ``ratio`` x mu, so gravity pulls the arm down the slope with
+    a tangential / normal force ratio of about tan(alpha) (the arm's sideways elasticity is unloaded
+    at first). Error: displacement of the material point of the arm in contact (segment and
+    position along it fixed after ``settle`` s) over the following 2 s [m]. With ratio < 1 it must
+    stick (bound 1 mm); with ratio > 1 it slides (``pass_slides``: more than 1 cm)."""
     p = physics.RodParams(n_arms=1)
-    exact_t = p.line_weight * p.length**4 / (8 * 5e7 * p.second_moment) + p.line_weight * p.length**2 / (
-        2 * (27 / 28) * (5e7 / 3) * p.area)
-    ec = [abs(d / exact_t - 1) for d in c]
-    ea = [arc(n, 0.5, dtype)["position_error_over_L"] for n in sizes]
-    ratios = [ec[i + 1] / ec[i] for i in range(len(sizes) - 1)] + [ea[i + 1] / ea[i] for i in range(len(sizes) - 1)]
-    return dict(error=float(max(ratios)), bound=1.0, sizes=list(sizes), cantilever_err_vs_timoshenko=ec,
-                arc_err=ea)
+    alpha = float(np.arctan(ratio * p.friction))
+    R = 0.1
+    xc = 0.2
+    d = R + p.radius
+    centre = np.array([xc, d * np.sin(alpha), -d * np.cos(alpha) - 0.002])
+    obst = physics.Obstacles(center=jnp.asarray(centre[None], dtype), radius=jnp.array([R], dtype),
+                             active=jnp.array([True]))
+    state = physics.init_state(p, _batched(_horizontal_base(dtype)))
+    steps = int(round((settle + 2.0) / p.control_dt))
+    act = jnp.zeros((1, p.action_size), dtype)
+    _, (xs, m) = _run(p, state, act, obst, _big_ws(dtype), steps)
+    xs = np.asarray(xs, np.float64)[:, 0]
+    i1 = int(round(settle / p.control_dt)) - 1
+
+    def material_point(x, k, t):
+        return x[k] + t * (x[k + 1] - x[k])
+
+    a0, a1 = xs[i1, :-1], xs[i1, 1:]
+    tt = np.clip(np.sum((centre - a0) * (a1 - a0), -1) / np.sum((a1 - a0) ** 2, -1), 0.0, 1.0)
+    cp = a0 + tt[:, None] * (a1 - a0)
+    k = int(np.argmin(np.linalg.norm(cp - centre, axis=-1)))
+    slip = float(np.linalg.norm(material_point(xs[-1], k, tt[k]) - material_point(xs[i1], k, tt[k])))
+    out = dict(ratio=ratio, tan_alpha=float(np.tan(alpha)), mu=p.friction, slip_m=slip, contact_segment=k,
+               contact_force_N=float(np.asarray(m.max_contact_force)[-1]),
+               min_gap_over_r=float(np.min(np.asarray(m.min_obstacle_gap))) / p.radius)
+    if ratio < 1.0:
+        return dict(error=slip, bound=1e-3, **out)
+    return dict(error=0.0, bound=0.0, pass_slides=slip > 0.01, **out)
+
+
+def _held_random_run(p, n_arms, spacing, steps, hold, seed, obst=None, dtype=jnp.float32):
+    """Arms on a line ``spacing`` apart under uniform random actions held ``hold`` control steps;
+    returns node positions (steps, N, M, 3) and the metrics."""
+    pos = np.stack([spacing * (np.arange(n_arms) - (n_arms - 1) / 2), np.zeros(n_arms), np.zeros(n_arms)], -1)
+    base = physics.hanging_bases(jnp.asarray(pos, dtype))
+    state = physics.init_state(p, base)
+    obst = physics.Obstacles.empty(1, dtype) if obst is None else obst
+    ws = _big_ws(dtype, 0.01)
+
+    @jax.jit
+    def go(key):
+        def body(s, i):
+            a = jax.random.uniform(jax.random.fold_in(key, i // hold), (n_arms, p.action_size), dtype, -1.0, 1.0)
+            s, m = physics.step(p, s, a, obst, ws)
+            return s, (s.x, m)
+
+        return jax.lax.scan(body, state, jnp.arange(steps))[1]
+
+    return go(jax.random.PRNGKey(seed))
+
+
+def _fine(p: physics.RodParams) -> physics.RodParams:
+    """The fine reference of ``p``: every element split in four (the section boundaries stay
+    where they are), 4x the substeps."""
+    return dataclasses.replace(p, n_nodes=4 * p.n_elems + 1, substeps=4 * p.n_substeps)
+
+
+def trajectories(n_arms: int = 4, t_end: float = 3.0, hold_s: float = 1.0, seeds=(0, 1), dtype=jnp.float32) -> dict:
+    """Contact-free arms (1 m apart) under held random commands for ``t_end`` s: node positions of
+    the default model against the fine reference (41 nodes, 4x finer time step) at the same arc
+    positions (every 4th fine node). Error: largest distance over nodes, arms, steps and seeds / L."""
+    p = physics.RodParams(n_arms=n_arms)
+    q = _fine(p)
+    steps = int(round(t_end / p.control_dt))
+    hold = int(round(hold_s / p.control_dt))
+    worst, per_seed = 0.0, []
+    for seed in seeds:
+        xa, _ = _held_random_run(p, n_arms, 1.0, steps, hold, seed, dtype=dtype)
+        xb, _ = _held_random_run(q, n_arms, 1.0, steps, hold, seed, dtype=dtype)
+        stride = (q.n_nodes - 1) // (p.n_nodes - 1)
+        d = np.linalg.norm(np.asarray(xa) - np.asarray(xb)[:, :, ::stride], axis=-1)
+        per_seed.append(float(d.max() / p.length))
+        worst = max(worst, per_seed[-1])
+    return dict(error=worst, bound=0.005, per_seed_over_L=per_seed, fine_nodes=q.n_nodes, fine_substeps=q.n_substeps)
+
+
+def contact_statistics(n_arms: int = 4, t_end: float = 3.0, hold_s: float = 1.0, seeds=(0, 1, 2, 3),
+                       dtype=jnp.float32) -> dict:
+    """Arms 6 cm apart (they touch) under held random commands: mean tip speed [m/s], contact count
+    (control steps with a contact force, summed) and smallest surface gap [m] over ``seeds``, default
+    model vs the fine reference. Error: largest relative difference of the three, bound 0.1."""
+    p = physics.RodParams(n_arms=n_arms)
+    q = _fine(p)
+    steps = int(round(t_end / p.control_dt))
+    hold = int(round(hold_s / p.control_dt))
+    stats = {}
+    for name, r in (("default", p), ("fine", q)):
+        tip_speed, count, gap = [], 0, np.inf
+        for seed in seeds:
+            x, m = _held_random_run(r, n_arms, 0.06, steps, hold, seed, dtype=dtype)
+            tips = np.asarray(x)[:, :, -1]
+            tip_speed.append(np.mean(np.linalg.norm(np.diff(tips, axis=0), axis=-1)) / r.control_dt)
+            count += int(np.sum(np.asarray(m.max_contact_force) > 0))
+            gap = min(gap, float(np.min(np.asarray(m.min_arm_gap))))
+        stats[name] = dict(mean_tip_speed=float(np.mean(tip_speed)), contact_steps=count, min_gap=gap)
+    d, f = stats["default"], stats["fine"]
+    rel = {k: abs(d[k] - f[k]) / max(abs(f[k]), 1e-12) for k in ("mean_tip_speed", "contact_steps")}
+    rel["min_gap_over_r"] = abs(d["min_gap"] - f["min_gap"]) / p.radius
+    return dict(error=max(rel.values()), bound=0.1, relative=rel, **stats)
 
 
 def gauss_linking(x, y) -> float:
@@ -132,23 +440,14 @@ def gauss_linking(x, y) -> float:
         return float(linking_number(jnp.asarray(x, jnp.float64), jnp.asarray(y, jnp.float64)))
 
 
-def _run(p, state, act, obst, ws, steps):
-    def body(s, _):
-        s, m = physics.step(p, s, act, obst, ws)
-        return s, (s.x, m)
-
-    return jax.lax.scan(body, state, None, length=steps)
-
-
-def arm_collision(n_nodes: int = 21, steps: int = 40, contact: bool = True, dtype=jnp.float32) -> dict:
+def arm_collision(n_nodes: int = 10, steps: int = 100, contact: bool = True, dtype=jnp.float32) -> dict:
     """Arm A (base at the origin) curls towards +x (half curvature command) while arm B (base at
     (0.08, 0.2, 0)) sweeps towards -y at full curvature command, so that without contact B's centre
     line passes through A's. Smallest surface gap over all contact evaluations relative to the
     radius (must stay above -0.05) and the largest jump of the open linking number between
     consecutive control steps (must stay below 0.5). ``contact=False`` is the control run without
     contact forces (strand passage: gap near -2 r, linking jump near 1)."""
-    p = physics.RodParams(n_arms=2, n_nodes=n_nodes, contact_stiffness=2e4 if contact else 0.0,
-                          friction=0.3 if contact else 0.0, contact_damping=5.0 if contact else 0.0)
+    p = physics.RodParams(n_arms=2, n_nodes=n_nodes, contact=contact)
     base = physics.hanging_bases(jnp.array([[0.0, 0.0, 0.0], [0.08, 0.2, 0.0]], dtype))
     state = physics.init_state(p, base)
     act = jnp.zeros((2, p.action_size), dtype).at[0, 1::4].set(0.5).at[1, 0::4].set(-1.0)
@@ -159,14 +458,27 @@ def arm_collision(n_nodes: int = 21, steps: int = 40, contact: bool = True, dtyp
     lk = np.array([gauss_linking(xs[t, 0], xs[t, 1]) for t in range(steps)])
     lk = np.concatenate([[0.0], lk])
     jump = float(np.max(np.abs(np.diff(lk))))
-    gap = float(np.min(np.asarray(m.min_arm_gap)))
-    limited = int(np.sum(np.asarray(m.c2_limited_count)))
+    if contact:
+        gap = float(np.min(np.asarray(m.min_arm_gap)))
+    else:  # no contact points are formed: measure the surface gap from the node positions
+        gap = float(min(_segment_gap(xs[t, 0], xs[t, 1]) for t in range(steps))) - 2 * p.radius
     return dict(error=-gap / p.radius, bound=0.05, min_gap_over_r=gap / p.radius, max_lk_jump=jump,
-                lk_bound=0.5, final_lk=float(lk[-1]), speed_limited_node_substeps=limited,
-                max_speed_before_limit=float(np.max(np.asarray(m.c2_max_speed))), pass_lk=jump < 0.5)
+                lk_bound=0.5, final_lk=float(lk[-1]),
+                command_limited_arm_substeps=int(np.sum(np.asarray(m.c2_command_limited))),
+                guard_node_substeps=int(np.sum(np.asarray(m.c2_limited_count))),
+                max_speed=float(np.max(np.asarray(m.c2_max_speed))), pass_lk=jump < 0.5)
 
 
-def sphere_collision(n_nodes: int = 21, steps: int = 40, dtype=jnp.float32) -> dict:
+def _segment_gap(a, b) -> float:
+    """Smallest distance [m] between the centre lines of polylines a (n, 3) and b (m, 3)."""
+    p0, p1 = a[:-1, None], a[1:, None]
+    q0, q1 = b[None, :-1], b[None, 1:]
+    s, t = contact.segment_closest(jnp.asarray(p0), jnp.asarray(p1), jnp.asarray(q0), jnp.asarray(q1))
+    s, t = np.asarray(s)[..., None], np.asarray(t)[..., None]
+    return float(np.min(np.linalg.norm(p0 + s * (p1 - p0) - q0 - t * (q1 - q0), axis=-1)))
+
+
+def sphere_collision(n_nodes: int = 10, steps: int = 40, dtype=jnp.float32) -> dict:
     """A hanging arm bent at full curvature command into a sphere (r = 0.05 m) placed on its path:
     smallest surface gap over substeps relative to the arm radius (must stay above -0.05)."""
     p = physics.RodParams(n_arms=1, n_nodes=n_nodes)
@@ -183,7 +495,7 @@ def sphere_collision(n_nodes: int = 21, steps: int = 40, dtype=jnp.float32) -> d
                 c1_violation_steps=int(np.sum(np.asarray(m.c1_obstacle_violations) > 0)))
 
 
-def random_arms(n_arms: int = 10, n_nodes: int = 21, steps: int = 100, seed: int = 0, hold: int = 20,
+def random_arms(n_arms: int = 10, n_nodes: int = 10, steps: int = 100, seed: int = 0, hold: int = 20,
                 dtype=jnp.float32) -> dict:
     """n_arms arms in the default workspace with three spheres under uniform random actions, each
     held for ``hold`` control steps: no NaN / blow-up (error = number of flagged steps, bound 0),
@@ -209,14 +521,16 @@ def random_arms(n_arms: int = 10, n_nodes: int = 21, steps: int = 100, seed: int
     s2, m2 = run(jax.random.PRNGKey(seed))
     same = bool(np.array_equal(np.asarray(s1.x), np.asarray(s2.x)))
     bad = int(np.sum(np.asarray(m1.blowup)))
+    guard = float(np.sum(np.asarray(m1.c2_limited_count))) / (steps * p.n_substeps * n_arms * (p.n_nodes - 1))
     summary = {k: float(np.max(np.asarray(v))) if ("max" in k or "min" in k) else float(np.sum(np.asarray(v)))
                for k, v in dataclasses.asdict(m1).items() if k not in ("nan", "blowup")}
     summary["min_arm_gap"] = float(np.min(np.asarray(m1.min_arm_gap)))
     summary["min_obstacle_gap"] = float(np.min(np.asarray(m1.min_obstacle_gap)))
-    return dict(error=bad, bound=0, deterministic=same, pass_det=same, metrics=summary)
+    return dict(error=bad, bound=0, deterministic=same, pass_det=same, guard_fraction=guard,
+                pass_guard=guard < 0.01, metrics=summary)
 
 
-def pyelastica(n_nodes: int = 21, t_end: float = 3.0, stub: float = 0.25, dtype=jnp.float32) -> dict:
+def pyelastica(n_nodes: int = 10, t_end: float = 3.0, stub: float = 0.25, dtype=jnp.float32) -> dict:
     """Same hanging arm in PyElastica: static shape under gravity alone and under a held curvature
     command (sections 0.5 and 1.0 x kappa_max): largest node distance / L (bound 0.02), with the
     wall-clock of both sides. Skipped (None) when pyelastica is not importable."""
@@ -242,11 +556,54 @@ def pyelastica(n_nodes: int = 21, t_end: float = 3.0, stub: float = 0.25, dtype=
     return dict(error=worst, bound=0.02, **out)
 
 
+def command_lag(n_commands: int = 8, hold_s: float = 2.0, seed: int = 0, dtype=jnp.float32) -> dict:
+    """How far one hanging arm lags its commanded equilibrium: random commands held ``hold_s``
+    each; the tip's distance to the static shape of the held command (:func:`static_shape`) at
+    0.25, 0.5, 1 and 2 s after each change, median and largest over the commands, / L. Error: the
+    median at 2 s, bound 0.02 (settled); the rest is reported."""
+    p = physics.RodParams(n_arms=1)
+    rng = np.random.default_rng(seed)
+    acts = rng.uniform(-1, 1, (n_commands, p.action_size)).astype(np.float32)
+    hold = int(round(hold_s / p.control_dt))
+    state = physics.init_state(p, physics.hanging_bases(jnp.zeros((1, 3), dtype)))
+    obst = physics.Obstacles.empty(1, dtype)
+    ws = _big_ws(dtype, 0.01)
+
+    @jax.jit
+    def go(state, a):
+        def body(s, _):
+            s, m = physics.step(p, s, a[None], obst, ws)
+            return s, s.x[0, -1]
+
+        return jax.lax.scan(body, state, None, length=hold)
+
+    marks = {0.25: int(round(0.25 / p.control_dt)) - 1, 0.5: int(round(0.5 / p.control_dt)) - 1,
+             1.0: int(round(1.0 / p.control_dt)) - 1, 2.0: hold - 1}
+    dist = {k: [] for k in marks}
+    base = _hanging_base(dtype)
+    for a in acts:
+        state, tips = go(state, jnp.asarray(a, dtype))
+        eq = np.asarray(physics.static_shape(p, jnp.asarray(a, dtype), base))[-1]
+        for k, i in marks.items():
+            dist[k].append(float(np.linalg.norm(np.asarray(tips[i]) - eq)) / p.length)
+    table = {f"{k:g}s": dict(median=float(np.median(v)), max=float(np.max(v))) for k, v in dist.items()}
+    return dict(error=table["2s"]["median"], bound=0.02, tip_lag_over_L=table)
+
+
 CASES = {
-    "cantilever": cantilever, "arc": arc, "twist": twist, "energy_decay": energy_decay,
-    "refinement": refinement, "arm_collision": arm_collision, "sphere_collision": sphere_collision,
-    "random_arms": random_arms, "pyelastica": pyelastica,
+    "cantilever_large": cantilever_large, "cantilever": cantilever, "refinement": refinement, "arc": arc,
+    "twist": twist, "energy_decay": energy_decay, "energy_conservation": lambda dtype=None: energy_conservation(),
+    "energy_conservation_reference_loads": lambda dtype=jnp.float64: energy_conservation(forces="pyelastica"),
+    "force_check": lambda dtype=None: force_check(), "resting_contact_pair": lambda dtype=jnp.float32: resting_contact(
+        "pair", dtype=dtype), "resting_contact_sphere": lambda dtype=jnp.float32: resting_contact("sphere", dtype=dtype),
+    "action_reaction": lambda dtype=None: action_reaction(), "friction_stick": lambda dtype=jnp.float32: friction(
+        0.5, dtype=dtype), "friction_slide": lambda dtype=jnp.float32: friction(2.0, dtype=dtype),
+    "arm_collision": arm_collision, "arm_collision_no_contact": lambda dtype=jnp.float32: arm_collision(
+        contact=False, dtype=dtype), "sphere_collision": sphere_collision, "random_arms": random_arms,
+    "trajectories": trajectories, "contact_statistics": contact_statistics, "command_lag": command_lag,
+    "pyelastica": pyelastica,
 }
+CONTROLS = {"energy_conservation_reference_loads", "arm_collision_no_contact"}  # must fail: they show the test bites
 
 
 def _passed(r: dict) -> bool:
@@ -270,6 +627,22 @@ def _finite(o):
     return o
 
 
+def summary(res: dict) -> str:
+    """One line per case: PASS / FAIL (controls: SHOWN when they fail as they must), error, bound."""
+    lines = [f"{'case':38s} {'result':6s} {'error':>12s} {'bound':>10s}  seconds"]
+    for name, r in res.items():
+        if name.startswith("_"):
+            continue
+        if name in CONTROLS:
+            status = "SHOWN" if r.get("pass") is False else "NOT SHOWN"
+        else:
+            status = {True: "PASS", False: "FAIL", None: "SKIP"}[r.get("pass")]
+        err = r.get("error")
+        err_s = "-" if err is None else f"{err:.4g}"
+        lines.append(f"{name:38s} {status:6s} {err_s:>12s} {r.get('bound', float('nan')):>10.3g}  {r['wall_s']:.1f}")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--cases", default=",".join(CASES))
@@ -285,7 +658,9 @@ def main(argv=None) -> int:
         r["wall_s"] = time.perf_counter() - t0
         r["pass"] = _passed(r) if r.get("error") is not None else None
         res[name] = r
+        print(f"{name}: {'pass' if r['pass'] else 'fail'} ({r['wall_s']:.1f} s)", file=sys.stderr, flush=True)
     res["_meta"] = dict(jax=jax.__version__, devices=[str(d) for d in jax.devices()], dtype=str(jnp.dtype(dtype)))
+    print(summary(res), file=sys.stderr)
     print(json.dumps(_finite(res), default=float))
     return 0
 
