@@ -556,11 +556,11 @@ def pyelastica(n_nodes: int = 10, t_end: float = 3.0, stub: float = 0.25, dtype=
     return dict(error=worst, bound=0.02, **out)
 
 
-def command_lag(n_commands: int = 8, hold_s: float = 2.0, seed: int = 0, dtype=jnp.float32) -> dict:
-    """How far one hanging arm lags its commanded equilibrium: random commands held ``hold_s``
-    each; the tip's distance to the static shape of the held command (:func:`static_shape`) at
-    0.25, 0.5, 1 and 2 s after each change, median and largest over the commands, / L. Error: the
-    median at 2 s, bound 0.02 (settled); the rest is reported."""
+def command_lag(n_commands: int = 8, hold_s: float = 4.0, seed: int = 0, dtype=jnp.float32) -> dict:
+    """How far one hanging arm lags its commanded equilibrium: uniform random commands held
+    ``hold_s`` each; the tip's distance to the static shape of the held command
+    (:func:`static_shape`) at 0.5, 1, 2 and 4 s after each change, median and largest over the
+    commands, / L. Informational (no bound): the rate limit sets how fast the arm may follow."""
     p = physics.RodParams(n_arms=1)
     rng = np.random.default_rng(seed)
     acts = rng.uniform(-1, 1, (n_commands, p.action_size)).astype(np.float32)
@@ -577,8 +577,7 @@ def command_lag(n_commands: int = 8, hold_s: float = 2.0, seed: int = 0, dtype=j
 
         return jax.lax.scan(body, state, None, length=hold)
 
-    marks = {0.25: int(round(0.25 / p.control_dt)) - 1, 0.5: int(round(0.5 / p.control_dt)) - 1,
-             1.0: int(round(1.0 / p.control_dt)) - 1, 2.0: hold - 1}
+    marks = {t: int(round(t / p.control_dt)) - 1 for t in (0.5, 1.0, 2.0, hold_s)}
     dist = {k: [] for k in marks}
     base = _hanging_base(dtype)
     for a in acts:
@@ -587,7 +586,7 @@ def command_lag(n_commands: int = 8, hold_s: float = 2.0, seed: int = 0, dtype=j
         for k, i in marks.items():
             dist[k].append(float(np.linalg.norm(np.asarray(tips[i]) - eq)) / p.length)
     table = {f"{k:g}s": dict(median=float(np.median(v)), max=float(np.max(v))) for k, v in dist.items()}
-    return dict(error=table["2s"]["median"], bound=0.02, tip_lag_over_L=table)
+    return dict(error=None, bound=None, info=True, tip_lag_over_L=table)
 
 
 CASES = {
@@ -635,11 +634,15 @@ def summary(res: dict) -> str:
             continue
         if name in CONTROLS:
             status = "SHOWN" if r.get("pass") is False else "NOT SHOWN"
+        elif r.get("info"):
+            status = "INFO"
         else:
             status = {True: "PASS", False: "FAIL", None: "SKIP"}[r.get("pass")]
         err = r.get("error")
         err_s = "-" if err is None else f"{err:.4g}"
-        lines.append(f"{name:38s} {status:6s} {err_s:>12s} {r.get('bound', float('nan')):>10.3g}  {r['wall_s']:.1f}")
+        bound = r.get("bound")
+        bound_s = "-" if bound is None else f"{bound:.3g}"
+        lines.append(f"{name:38s} {status:6s} {err_s:>12s} {bound_s:>10s}  {r['wall_s']:.1f}")
     return "\n".join(lines)
 
 
