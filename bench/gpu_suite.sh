@@ -5,7 +5,7 @@
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
 # Results go to $OUT (default ./gpu_out), at most 8 files: JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
-# Not yet run on a GPU: no device machine could be started in the sessions that wrote it.
+# Not yet run on a GPU.
 set -u
 OUT=${OUT:-gpu_out}
 mkdir -p "$OUT"

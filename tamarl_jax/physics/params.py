@@ -39,8 +39,10 @@ class RodParams:
     elastic energy (refreshed every control step) and a per-rod block-tridiagonal solve,
     ``substeps`` per control step (0: 4); contact by velocity-level non-penetration with Coulomb
     ``friction``, ``contact_iterations`` Jacobi iterations per substep, at most ``contact_pairs``
-    arm-arm segment pairs and ``obstacle_pairs`` segment-sphere pairs per environment (0: 6 and 4
-    per arm). ``"explicit"``: the earlier model kept as the speed reference (:meth:`reference`),
+    arm-arm segment pairs and ``obstacle_pairs`` segment-sphere pairs per environment (0: 6 per arm
+    but at least 3 per element, and 4 per arm). ``geometric_stiffness`` keeps the stress terms of
+    the Hessian (False: Gauss-Newton, positive semi-definite); ``contact_follow`` turns element
+    frames with their edges when the contact solve changes node velocities. ``"explicit"``: the earlier model kept as the speed reference (:meth:`reference`),
     symplectic position Verlet (``substeps`` 0: from :meth:`stable_dt`), penalty contact of stiffness
     ``contact_stiffness`` [N/m], damping ``contact_damping`` [N s/m], ``contact_candidates`` /
     ``obstacle_candidates`` per segment, evaluated every ``contact_interval`` substeps (0: from the
@@ -63,7 +65,6 @@ class RodParams:
     damping: float = 2.0
     rot_damping: float = 2.0
     rot_inertia_scale: float = 1.0
-    bend_inertia_scale: float = 1.0
     kappa_max: float = 8.0
     tau_max: float = 4.0
     length_min: float = 0.4
@@ -114,7 +115,6 @@ class RodParams:
         _check("damping", self.damping, 0.0, 1e6)
         _check("rot_damping", self.rot_damping, 0.0, 1e6)
         _check("rot_inertia_scale", self.rot_inertia_scale, 1.0, 1e6)
-        _check("bend_inertia_scale", self.bend_inertia_scale, 1.0, 1e6)
         _check("kappa_max", self.kappa_max, 0.0, 1e4)
         _check("tau_max", self.tau_max, 0.0, 1e4)
         _check("length_min", self.length_min, 0.0, self.length, lo_open=True)

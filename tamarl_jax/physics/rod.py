@@ -32,9 +32,7 @@ def material(p: RodParams, dtype=jnp.float32) -> Material:
     m_elem = p.density * p.area * h
     mass = jnp.full((p.n_nodes,), m_elem, dtype).at[0].set(0.5 * m_elem).at[-1].set(0.5 * m_elem)
     I = p.second_moment
-    jb = p.rot_inertia_scale * p.bend_inertia_scale
-    J = p.rot_inertia_scale * p.density * h * jnp.array([I * p.bend_inertia_scale, I * p.bend_inertia_scale, 2 * I], dtype)
-    del jb
+    J = p.rot_inertia_scale * p.density * h * jnp.array([I, I, 2 * I], dtype)
     S = jnp.array([_ALPHA_C * p.G * p.area, _ALPHA_C * p.G * p.area, p.youngs_modulus * p.area], dtype)
     B = jnp.array([p.youngs_modulus * I, p.youngs_modulus * I, p.G * 2 * I], dtype)
     return Material(mass=mass, J=J, S=S, B=B)
