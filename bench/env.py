@@ -57,9 +57,8 @@ def main(argv=None) -> dict:
     print(f"# environment benchmark on {hw['device']} ({hw['backend']}), JAX {hw['jax']}, {hw['cpu_count']} CPU cores")
     print(f"{'scenario':>8} {'arms':>4} {'batch':>6} {'steps':>5} {'compile_s':>9} {'s/call':>8} {'env-steps/s':>12}"
           f" {'reference':>10} {'ratio':>6}")
-    ref_fields = dataclasses.asdict(RodParams.reference())
-    ref_over = {k: ref_fields[k] for k in ("n_nodes", "integrator", "forces", "rot_inertia_scale", "substeps",
-                                          "contact_interval")}
+    default, ref = dataclasses.asdict(RodParams()), dataclasses.asdict(RodParams.reference())
+    ref_over = {k: v for k, v in ref.items() if v != default[k]}  # the reference preset as physics overrides
     rows = []
     for name in args.scenarios.split(","):
         env = make_env(name)

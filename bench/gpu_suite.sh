@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU figures in one command, for the device machine (or any CUDA host with the package importable).
+# The GPU figures in one command, for a CUDA host with the package importable.
 #   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (time limits sum to ~7 min)
 #   bench/gpu_suite.sh short   the headline case of each benchmark only (time limits sum to ~5 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)

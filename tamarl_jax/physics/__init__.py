@@ -25,8 +25,9 @@ def total_energy(p: RodParams, state: RodState):
     """Kinetic + elastic + gravitational energy [J] of each arm (N,) of ``state``."""
     mat = material(p, state.x.dtype)
     l_hat, lv_hat, kappa_hat = rest_geometry(p, state.rest)
-    st = strains(state.x, state.Q, jnp.swapaxes(state.base.rotation, -1, -2), l_hat, lv_hat)
-    return (kinetic_energy(state.v, state.omega, mat) + elastic_energy(st, l_hat, lv_hat, kappa_hat, mat)
+    Q_base = jnp.swapaxes(state.base.rotation, -1, -2)
+    return (kinetic_energy(state.v, state.omega, mat)
+            + elastic_energy(state.x, state.Q, Q_base, l_hat, lv_hat, kappa_hat, mat)
             + gravity_energy(state.x, mat, p.gravity))
 
 

@@ -266,8 +266,7 @@ def solve(p: RodParams, cs: Contacts, x, v, inv_mass, dt: float, ws, iterations:
     slots, applied first (warm start; the normal one is kept >= 0, the friction one is projected on
     the tangent plane and into the cone). Returns the
     corrected velocities (N, M, 3), the normal impulses (C,) [N s] and the friction impulses (C, 3)
-    [N s] on the first body of each contact (the second body receives the opposite impulse), and the
-    number of nodes held back by a wall."""
+    [N s] on the first body of each contact (the second body receives the opposite impulse)."""
     N, M = x.shape[0], x.shape[1]
     vf = jnp.concatenate([v.reshape(N * M, 3), jnp.zeros((1, 3), v.dtype)])
     im = jnp.concatenate([inv_mass.reshape(N * M), jnp.zeros((1,), v.dtype)])
@@ -315,5 +314,4 @@ def solve(p: RodParams, cs: Contacts, x, v, inv_mass, dt: float, ws, iterations:
     init = (vf, ln0, lt0)
     vf, ln, lt = jax.lax.fori_loop(0, iterations, body, init, unroll=True)
     vf = jnp.clip(vf, v_lo, v_hi)
-    walled = jnp.sum(jnp.any((vf[:-1] <= v_lo[:-1]) | (vf[:-1] >= v_hi[:-1]), -1)).astype(jnp.int32)
-    return vf[:-1].reshape(N, M, 3), ln, lt, walled
+    return vf[:-1].reshape(N, M, 3), ln, lt

@@ -41,22 +41,19 @@ def hessian_blocks_autodiff(x, Q, Q_base, l_hat, lv_hat, kappa_hat, mat: rod.Mat
     [N/m, N, N m] with respect to (x_{k+1}, theta_k) at the configuration (x (..., M, 3), Q
     (..., E, 3, 3)), clamp frame Q_base (..., 3, 3)."""
     batch = x.shape[:-2]
-    dtype = x.dtype
-    zs = jnp.concatenate([x[..., :-1, :], x[..., 1:, :], jnp.zeros(Q.shape[:-1], dtype)], -1)
-    hs_fn = jax.hessian(_local_stretch)
+    zs = jnp.concatenate([x[..., :-1, :], x[..., 1:, :], jnp.zeros(Q.shape[:-1], x.dtype)], -1)
     S = jnp.broadcast_to(mat.S, Q.shape[:-1])
-    f = hs_fn
+    f = jax.hessian(_local_stretch)
     for _ in range(len(batch) + 1):
         f = jax.vmap(f)
     Hs = f(zs, Q, l_hat, S)  # (..., E, 9, 9): (x_k, x_{k+1}, theta_k)
     Qp = jnp.concatenate([Q_base[..., None, :, :], Q[..., :-1, :, :]], axis=-3)
-    zb = jnp.zeros(Q.shape[:-2] + (6,), dtype)
+    zb = jnp.zeros(Q.shape[:-2] + (6,), x.dtype)
     B = jnp.broadcast_to(mat.B, Q.shape[:-1])
     g = jax.hessian(_local_bend)
     for _ in range(len(batch) + 1):
         g = jax.vmap(g)
     Hb = g(zb, Qp, Q, lv_hat, kappa_hat, B)  # (..., E, 6, 6): (theta_{k-1}, theta_k)
-
     return _assemble(Hs, Hb)
 
 

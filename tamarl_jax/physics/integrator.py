@@ -12,7 +12,7 @@ whose fastest node still exceeds v_max has its whole velocity field (v and omega
 stiff shear and stretch modes turn into oscillation).
 
 ``explicit`` (the reference model, ``RodParams.reference()``): PyElastica's position-Verlet scheme
-with the same conservative forces, penalty contact evaluated every ``n_contact_interval`` substeps
+with the same conservative forces (or, for the reference, the PyElastica-style loads), penalty contact evaluated every ``n_contact_interval`` substeps
 and held in between, node speeds clamped to v_max after every kick.
 """
 from __future__ import annotations
@@ -63,8 +63,8 @@ def _penalty_contact(p, x, v, obst, ws, cand, ok, ocand, ook):
 
 def explicit_substep(p: RodParams, mat: rod.Material, carry, command, base, F_ext):
     """One position-Verlet substep of length p.dt: half drift, kick with the elastic, gravity and
-    gyroscopic loads (or the PyElastica-style loads, ``p.forces``) plus the held external (contact) force ``F_ext`` (N, M, 3), analytic damping,
-    speed clamp, half drift. ``carry`` = (x, v, Q, omega, rest, acc) with ``acc`` the dict of C2
+    gyroscopic loads (or the PyElastica-style loads, ``p.forces``) plus the held external (contact)
+    force ``F_ext`` (N, M, 3), analytic damping, speed clamp, half drift. ``carry`` = (x, v, Q, omega, rest, acc) with ``acc`` the dict of C2
     accumulators."""
     x, v, Q, omega, rest, acc = carry
     dt = p.dt
@@ -264,7 +264,7 @@ def _control_chunk(p, base, command, obst, ws, contacts_on, carry):
         if contacts_on:
             cs = contact.narrowphase(p, x, pairs, ok, opairs, ook, obst)
             v_free = v
-            v, ln, lt, _ = contact.solve(p, cs, x, v, inv_mass, dt, ws, p.contact_iterations, warm)
+            v, ln, lt = contact.solve(p, cs, x, v, inv_mass, dt, ws, p.contact_iterations, warm)
             warm = (ln, lt)
             if p.contact_follow:
                 omega = omega + _follow_rotation(x, Q, v - v_free)

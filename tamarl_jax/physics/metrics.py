@@ -14,7 +14,8 @@ class PhysicsMetrics:
 
     C1: ``c1_obstacle_violations`` (node, sphere) pairs with |r - o| < r_l + r_arm;
     ``c1_workspace_violations`` nodes outside the box; ``c1_violations`` their sum.
-    C2: ``c2_max_speed`` [m/s] largest node speed before limiting (substeps); ``c2_limited_count``
+    C2: ``c2_max_speed`` [m/s] largest node speed over the substeps (explicit scheme: before the
+    clamp; implicit: the velocities the nodes move with, after the guard and the contact solve); ``c2_limited_count``
     node-substeps whose speed was limited to v_max; ``c2_limited_amount`` [m/s] sum of the removed
     speed; ``c2_max_speed_after`` [m/s] largest speed after limiting at the end of the step.
     C3: ``c3_curvature_violations`` Voronoi points with sqrt(kx^2 + ky^2) > kappa_max,

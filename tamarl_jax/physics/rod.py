@@ -192,13 +192,12 @@ def stretch_energy(x0, x1, Q, l_hat, S):
 def bend_energy(Q_prev, Q, lv_hat, kappa_hat, B):
     """Bend/twist energy [J] of Voronoi points between frames Q_prev and Q (..., 3, 3): 1/2 lv_hat
     (kappa - kappa_hat)^T diag(B) (kappa - kappa_hat), kappa = log(Q Q_prev^T) / lv_hat [1/m]."""
-    R = jnp.einsum("...ij,...kj->...ik", Q, Q_prev) if not _use_reduce() else jnp.sum(
-        Q[..., :, None, :] * Q_prev[..., None, :, :], -1)
+    R = matmul3(Q, jnp.swapaxes(Q_prev, -1, -2))
     dk = log_of_products(R) / lv_hat[..., None] - kappa_hat
     return 0.5 * lv_hat * jnp.sum(B * dk * dk, -1)
 
 
-def rod_elastic_energy(x, Q, Q_base, l_hat, lv_hat, kappa_hat, mat: "Material"):
+def elastic_energy(x, Q, Q_base, l_hat, lv_hat, kappa_hat, mat: "Material"):
     """Elastic energy [J] of each rod (...,): stretch/shear of the E elements plus bend/twist of the
     E Voronoi points (point 0 between the clamp frame Q_base (..., 3, 3) and element 0)."""
     es = stretch_energy(x[..., :-1, :], x[..., 1:, :], Q, l_hat, mat.S)
@@ -264,7 +263,7 @@ def bend_terms(Q_prev, Q, lv_hat, kappa_hat, B) -> BendTerms:
 def internal_loads(x, Q, Q_base, l_hat, lv_hat, kappa_hat, mat: "Material"):
     """Internal nodal forces F = -dU/dx (..., M, 3) [N, world frame] and element torques
     tau = -dU/dtheta (..., E, 3) [N m, material frame] of the elastic energy U
-    (:func:`rod_elastic_energy`), theta the material-frame rotation Q -> exp(-[theta]x) Q, in closed
+    (:func:`elastic_energy`), theta the material-frame rotation Q -> exp(-[theta]x) Q, in closed
     form: element k with y = Q t / l_hat, g = S (y - e3) pulls its nodes by -/+ Q^T g and turns by
     l_hat y x g; Voronoi point k with n = A^T m (:class:`BendTerms`) turns element k by -n and
     element k - 1 by R^T n. Tested against :func:`internal_loads_autodiff`."""
@@ -287,7 +286,7 @@ def internal_loads_autodiff(x, Q, Q_base, l_hat, lv_hat, kappa_hat, mat: "Materi
     reference the closed forms are tested against)."""
 
     def U(x, th):
-        return jnp.sum(rod_elastic_energy(x, matmul3(rotation_exp(th), Q), Q_base, l_hat, lv_hat, kappa_hat, mat))
+        return jnp.sum(elastic_energy(x, matmul3(rotation_exp(th), Q), Q_base, l_hat, lv_hat, kappa_hat, mat))
 
     gx, gt = jax.grad(U, argnums=(0, 1))(x, jnp.zeros(Q.shape[:-1], Q.dtype))
     return -gx, -gt
@@ -296,9 +295,9 @@ def internal_loads_autodiff(x, Q, Q_base, l_hat, lv_hat, kappa_hat, mat: "Materi
 def pyelastica_loads(st: Strains, Q, v, omega, l_hat, lv_hat, kappa_hat, mat: Material):
     """The earlier model's internal loads (``RodParams(forces="pyelastica")``, used by
     ``RodParams.reference()``): nodal forces (..., M, 3) [N, world frame] and element torques
-    (..., E, 3) [N m, material frame] with PyElastica's 1 / e and 1 / eps^3 factors, which are not the
-    gradient of :func:`elastic_energy` (about 0.5 % off in force at 1 % strain), including the Lagrangian-transport and unsteady-dilatation terms, exactly as in
-    PyElastica's CosseratRod, except at the clamp: the clamp frame acts on element 0 through the
+    (..., E, 3) [N m, material frame] with PyElastica's 1 / e and 1 / eps^3 factors, which are not
+    the gradient of :func:`elastic_energy` (about 0.5 % off in force at 1 % strain), including the
+    Lagrangian-transport and unsteady-dilatation terms, exactly as in PyElastica's CosseratRod, except at the clamp: the clamp frame acts on element 0 through the
     base Voronoi point (length l_hat_0 / 2), so element 0 rotates freely and bending starts at
     node 0 (PyElastica instead holds element 0's frame fixed, which stiffens a cantilever by
     O(h / L))."""
@@ -313,15 +312,6 @@ def pyelastica_loads(st: Strains, Q, v, omega, l_hat, lv_hat, kappa_hat, mat: Ma
     tau = tau + jnp.cross(Jw_e, omega) + Jw_e * (e_rate / st.e)[..., None]
     return F, tau
 
-
-
-def elastic_energy(st: Strains, l_hat, lv_hat, kappa_hat, mat: Material):
-    """Shear/stretch + bend/twist energy [J] summed over the last axes: 1/2 sum l_hat (sigma^T S
-    sigma) + 1/2 sum lv_hat (kappa - kappa_hat)^T B (kappa - kappa_hat)."""
-    es = 0.5 * jnp.sum(l_hat * jnp.sum(mat.S * st.sigma**2, -1), -1)
-    dk = st.kappa - kappa_hat
-    eb = 0.5 * jnp.sum(lv_hat * jnp.sum(mat.B * dk**2, -1), -1)
-    return es + eb
 
 
 def kinetic_energy(v, omega, mat: Material):

@@ -218,7 +218,7 @@ def force_check(n_nodes: int = 10, seed: int = 0) -> dict:
         Qb = jnp.swapaxes(base.rotation, -1, -2)
 
         def U(x, th):
-            return float(jnp.sum(rod.rod_elastic_energy(x, rod.matmul3(rod.rotation_exp(th), Q), Qb, l_hat, lv_hat,
+            return float(jnp.sum(rod.elastic_energy(x, rod.matmul3(rod.rotation_exp(th), Q), Qb, l_hat, lv_hat,
                                                         kappa_hat, mat)))
 
         F, tau = rod.internal_loads(x, Q, Qb, l_hat, lv_hat, kappa_hat, mat)
@@ -312,7 +312,7 @@ def action_reaction(n_arms: int = 6, seed: int = 0) -> dict:
     cs = contact.narrowphase(p, x, pairs, ok, opairs, ook, obst)
     inv_mass = jnp.broadcast_to(1.0 / mat.mass, (p.n_arms, p.n_nodes)).at[:, 0].set(0.0)
     ws = _big_ws(jnp.float32)
-    v2, ln, lt, _ = contact.solve(p, cs, x, v, inv_mass, p.dt, ws, p.contact_iterations)
+    v2, ln, lt = contact.solve(p, cs, x, v, inv_mass, p.dt, ws, p.contact_iterations)
     # clamped nodes do not move; the clamp takes their share, so count impulses, not momenta
     P = np.asarray(ln)[:, None] * np.asarray(cs.n) + np.asarray(lt)
     w = np.asarray(jnp.where(cs.active[:, None], cs.w, 0.0))
@@ -359,7 +359,7 @@ def friction(ratio: float = 0.5, settle: float = 2.0, dtype=jnp.float32) -> dict
                min_gap_over_r=float(np.min(np.asarray(m.min_obstacle_gap))) / p.radius)
     if ratio < 1.0:
         return dict(error=slip, bound=1e-3, **out)
-    return dict(error=0.0, bound=0.0, pass_slides=slip > 0.01, **out)
+    return dict(error=max(0.0, 0.01 - slip), bound=0.0, pass_slides=slip > 0.01, **out)  # shortfall below 1 cm
 
 
 def _held_random_run(p, n_arms, spacing, steps, hold, seed, obst=None, dtype=jnp.float32):
