@@ -54,9 +54,10 @@ def layout(p: physics.RodParams, n_obst: int, seed: int = 0):
     return ws, bases, obst
 
 
-def bench_jax(p, ws, bases, obst, batch: int, steps: int, seed: int = 0):
-    """Compile time [s] and wall time [s] of ``steps`` control steps of ``batch`` environments under
-    uniform random actions (resampled every step on device), and the summed metrics."""
+def bench_jax(p, ws, bases, obst, batch: int, steps: int, seed: int = 0, repeats: int = 3):
+    """Compile time [s] and wall time [s] (median of ``repeats`` calls) of ``steps`` control steps
+    of ``batch`` environments under uniform random actions (resampled every step on device), and
+    the metrics of the last call summed."""
     s0 = physics.init_state(p, bases)
     tile = lambda t: jax.tree.map(lambda a: jnp.broadcast_to(a, (batch,) + a.shape), t)
     S, O, W = tile(s0), tile(obst), tile(ws)
@@ -75,10 +76,14 @@ def bench_jax(p, ws, bases, obst, batch: int, steps: int, seed: int = 0):
     compile_s = time.perf_counter() - t0
     out = compiled(S, jax.random.PRNGKey(seed))  # warm-up
     jax.block_until_ready(out)
-    t0 = time.perf_counter()
-    S2, (blow, over, gap) = compiled(out[0], jax.random.PRNGKey(seed + 1))
-    jax.block_until_ready(S2.x)
-    wall = time.perf_counter() - t0
+    walls = []
+    state = out[0]
+    for r in range(repeats):  # the median of ``repeats`` timed calls, each continuing the rollout
+        t0 = time.perf_counter()
+        state, (blow, over, gap) = compiled(state, jax.random.PRNGKey(seed + 1 + r))
+        jax.block_until_ready(state.x)
+        walls.append(time.perf_counter() - t0)
+    wall = float(np.median(walls))
     return dict(compile_s=compile_s, wall_s=wall, env_steps_per_s=batch * steps / wall,
                 sim_s_per_wall_s=batch * steps * p.control_dt / wall, blowups=int(np.sum(blow)),
                 contact_overflow=int(np.sum(over)), min_arm_gap=float(np.min(gap)))
@@ -133,6 +138,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-reference", action="store_true", help="skip the in-process reference model")
     ap.add_argument("--reference-steps", type=int, default=0,
                     help="timed control steps of the (slow) reference model; 0: steps / 4, at least 2")
+    ap.add_argument("--repeats", type=int, default=3, help="timed calls per configuration (median reported)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--budget-s", type=float, default=0.0,
                     help="skip (and report) the remaining configurations once this many seconds have passed; 0: no limit")
@@ -160,7 +166,7 @@ def main(argv=None) -> int:
                 print(f"{name:8s} batch {b:6d}: skipped (time budget {args.budget_s:g} s spent)", flush=True)
                 info["runs"][b] = dict(skipped="time budget")
                 continue
-            r = bench_jax(p, ws, bases, obst, b, args.steps)
+            r = bench_jax(p, ws, bases, obst, b, args.steps, repeats=args.repeats)
             info["runs"][b] = r
             line = (f"{name:8s} batch {b:6d}: {r['env_steps_per_s']:12.1f} env steps/s  "
                     f"compile {r['compile_s']:6.1f} s  sim {r['sim_s_per_wall_s']:10.2f} s/s  "
@@ -168,7 +174,7 @@ def main(argv=None) -> int:
             if not args.no_reference:
                 ref = physics.RodParams.reference(n_arms=n_arms)
                 rr = bench_jax(ref, ws, physics.default_bases(ref, ws), obst, b,
-                               args.reference_steps or max(2, args.steps // 4))
+                               args.reference_steps or max(2, args.steps // 4), repeats=args.repeats)
                 r["reference"] = rr
                 r["ratio_vs_reference"] = r["env_steps_per_s"] / rr["env_steps_per_s"]
                 line += f"  | reference {rr['env_steps_per_s']:9.1f} env steps/s, ratio {r['ratio_vs_reference']:5.1f}x"

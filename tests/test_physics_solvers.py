@@ -97,3 +97,53 @@ def test_line_contact_is_spread_over_the_overlap():
     s_vals = sorted(w[:, 1])  # weight of the first segment's end node = contact parameter s
     np.testing.assert_allclose(s_vals, [0.2, 0.6], atol=1e-5)
     np.testing.assert_allclose(np.asarray(cs.gap)[act], -0.001, atol=1e-6)
+
+
+def _segment_gap_brute(p0, p1, q0, q1, n=201):
+    """Smallest distance between two segments: a dense grid on the first, exact projection onto
+    the second (numpy, float64)."""
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    pts = p0 + s * (p1 - p0)
+    d = q1 - q0
+    t = np.clip((pts - q0) @ d / max(d @ d, 1e-30), 0.0, 1.0)[:, None]
+    return float(np.min(np.linalg.norm(pts - q0 - t * d, axis=-1)))
+
+
+def test_arm_pairs_hold_every_nearest_pair_within_the_margin():
+    """Random tangled arms: every pair of segments of different arms within the broadphase margin
+    where one segment is the other's clearly nearest or second-nearest segment on that arm
+    (brute-force gaps) is in
+    the pair list, listed once; listed pairs are within the margin and join different arms (the
+    default capacity would overflow on such knots, which ``overflow`` reports)."""
+    p = physics.RodParams(n_arms=4, contact_pairs=300)  # room for every proposal: no overflow
+    rng = np.random.default_rng(1)
+    E, r = p.n_elems, p.radius
+    margin = contact.broadphase_margin(p)
+    checked = 0
+    for _ in range(3):
+        x = np.cumsum(rng.normal(0, 0.03, (4, p.n_nodes, 3)), 1) + rng.normal(0, 0.04, (4, 1, 3))
+        pairs, ok, overflow = contact.arm_pairs(p, jnp.asarray(x, jnp.float32))
+        assert int(overflow) == 0
+        listed = [tuple(map(int, q)) for q, o in zip(np.asarray(pairs), np.asarray(ok)) if o]
+        assert len(listed) == len(set(listed))
+        seg = lambda i: (x[i // E, i % E], x[i // E, i % E + 1])
+        g = np.full((4 * E, 4 * E), np.inf)
+        for i in range(4 * E):
+            for j in range(4 * E):
+                if i // E != j // E:
+                    g[i, j] = _segment_gap_brute(*seg(i), *seg(j)) - 2 * r
+        for a, b in listed:
+            assert a // E < b // E and g[a, b] < margin + 0.025 * r
+        for i in range(4 * E):
+            for arm in range(4):
+                if arm == i // E:
+                    continue
+                row = g[i, arm * E:(arm + 1) * E]
+                o = np.argsort(row)
+                sep = np.diff(row[o[:3]]) > 0.025 * r  # nearest, second and third clearly apart
+                for k in (0, 1):  # the nearest and the second nearest
+                    j = arm * E + o[k]
+                    if row[o[k]] < margin - 0.025 * r and sep[:k + 1].all():
+                        assert (min(i, j), max(i, j)) in listed, (i, j, k, row[o[k]])
+                        checked += 1
+    assert checked >= 40

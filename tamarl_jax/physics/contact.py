@@ -120,33 +120,31 @@ def _segments(x):
 def arm_pairs(p: RodParams, x):
     """Arm-arm contact pairs for the control step starting at ``x`` (N, M, 3).
 
-    Exact segment-segment surface gaps of all pairs of different arms; every segment proposes, for
-    each other arm, that arm's two nearest segments; duplicates (a pair proposed from both sides)
-    are dropped and P proposals within the margin are kept, smallest gap first, pairs whose closest
-    points are interior before those closest at an end node (a line contact between two arms is
-    then held by about one pair per segment). Returns ``pairs`` (P, 2)
-    int32 flat segment indices (arm * E + element, first < second), ``ok`` (P,) bool (gap below
-    :func:`broadphase_margin`) and ``overflow`` (int32): proposals within the margin left out."""
-    N, E, M = p.n_arms, p.n_elems, p.n_nodes
-    NE = N * E
+    Exact segment-segment surface gaps of the segments of every pair of arms (a < b), one (E, E)
+    block per arm pair; within a block every segment proposes the other arm's two nearest segments
+    (a segment touching the other arm at a joint touches two), from both sides, so a pair is
+    proposed once however many of its two segments propose it. P proposals within the margin are
+    kept, smallest gap first, pairs whose closest points are interior before those closest at an
+    end node (a line contact between two arms is then held by about one pair per segment). Returns
+    ``pairs`` (P, 2) int32 flat segment indices (arm * E + element, first < second), ``ok`` (P,)
+    bool (gap below :func:`broadphase_margin`) and ``overflow`` (int32): proposals within the
+    margin left out."""
+    N, E = p.n_arms, p.n_elems
     P = n_arm_pairs(p)
-    a0 = x[:, :-1].reshape(NE, 3)
-    a1 = x[:, 1:].reshape(NE, 3)
-    p0, p1 = a0[:, None, :], a1[:, None, :]
-    q0, q1 = a0[None, :, :], a1[None, :, :]
+    ia, ib = np.triu_indices(N, 1)  # static arm pairs, a < b
+    a0, a1 = x[:, :-1], x[:, 1:]
+    p0, p1 = a0[ia][:, :, None, :], a1[ia][:, :, None, :]  # (K, E, 1, 3): segments of arm a
+    q0, q1 = a0[ib][:, None, :, :], a1[ib][:, None, :, :]  # (K, 1, E, 3): segments of arm b
     s, t = segment_closest(p0, p1, q0, q1)
     d = p0 + s[..., None] * (p1 - p0) - q0 - t[..., None] * (q1 - q0)
-    arm = np.repeat(np.arange(N), E)
-    g = jnp.where(jnp.asarray(arm[:, None] == arm[None, :]), jnp.inf, jnp.sqrt(_dot(d, d) + 1e-30) - 2.0 * p.radius)
-    per_arm = g.reshape(NE, N, E)
-    first = jnp.min(per_arm, -1, keepdims=True)
-    second = jnp.min(jnp.where(per_arm <= first, jnp.inf, per_arm), -1, keepdims=True)
-    # proposals[a, b]: b is one of the two nearest segments of its arm to a (a segment touching the
-    # other arm at a joint touches two); a pair proposed from both sides is kept once (as a < b).
-    # Matrix form: no gathers, cheap under vmap.
-    prop = (per_arm <= second).reshape(NE, NE) & jnp.isfinite(g)
-    lower = jnp.asarray(np.tril(np.ones((NE, NE), bool), -1))
-    keep = prop & ~(prop.T & lower)
+    g = jnp.sqrt(_dot(d, d) + 1e-30) - 2.0 * p.radius  # (K, E, E)
+
+    def two_nearest(g, axis):
+        first = jnp.min(g, axis, keepdims=True)
+        second = jnp.min(jnp.where(g <= first, jnp.inf, g), axis, keepdims=True)
+        return g <= second
+
+    keep = two_nearest(g, 2) | two_nearest(g, 1)
     gs = jnp.where(keep, g, jnp.inf).reshape(-1)
     # rank pairs that are closest at interior points first: a pair closest at a shared end node is
     # also held by the neighbouring segment's pair (ranking only; ``ok`` uses the gap)
@@ -155,9 +153,10 @@ def arm_pairs(p: RodParams, x):
     _, sel = jax.lax.top_k(-(gs + jnp.where(at_end, 0.25 * p.radius, 0.0)), P)
     ok = gs[sel] < margin
     overflow = jnp.maximum(jnp.sum(gs < margin) - P, 0).astype(jnp.int32)
-    a_id, b_id = sel // NE, sel % NE
-    pairs = jnp.stack([jnp.minimum(a_id, b_id), jnp.maximum(a_id, b_id)], -1).astype(jnp.int32)
-    return pairs, ok, overflow
+    k, ij = sel // (E * E), sel % (E * E)
+    seg_a = jnp.asarray(ia, jnp.int32)[k] * E + ij // E
+    seg_b = jnp.asarray(ib, jnp.int32)[k] * E + ij % E
+    return jnp.stack([seg_a, seg_b], -1).astype(jnp.int32), ok, overflow
 
 
 def obstacle_margin(p: RodParams) -> float:
@@ -266,7 +265,8 @@ def solve(p: RodParams, cs: Contacts, x, v, inv_mass, dt: float, ws, iterations:
     slots, applied first (warm start; the normal one is kept >= 0, the friction one is projected on
     the tangent plane and into the cone). Returns the
     corrected velocities (N, M, 3), the normal impulses (C,) [N s] and the friction impulses (C, 3)
-    [N s] on the first body of each contact (the second body receives the opposite impulse)."""
+    [N s] on the first body of each contact (the second body receives the opposite impulse).
+    ``iterations``: a Python int (the loop is unrolled) or a traced int32 scalar."""
     N, M = x.shape[0], x.shape[1]
     vf = jnp.concatenate([v.reshape(N * M, 3), jnp.zeros((1, 3), v.dtype)])
     im = jnp.concatenate([inv_mass.reshape(N * M), jnp.zeros((1,), v.dtype)])
@@ -312,6 +312,6 @@ def solve(p: RodParams, cs: Contacts, x, v, inv_mass, dt: float, ws, iterations:
         P0 = ln0[:, None] * cs.n + lt0
         vf = vf.at[cs.idx].add((w[..., None] * P0[:, None, :]) * im[cs.idx][..., None])
     init = (vf, ln0, lt0)
-    vf, ln, lt = jax.lax.fori_loop(0, iterations, body, init, unroll=True)
+    vf, ln, lt = jax.lax.fori_loop(0, iterations, body, init, unroll=isinstance(iterations, int))
     vf = jnp.clip(vf, v_lo, v_hi)
     return vf[:-1].reshape(N, M, 3), ln, lt

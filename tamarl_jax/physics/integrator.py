@@ -235,7 +235,7 @@ def _control_chunk(p, base, command, obst, ws, contacts_on, carry):
     rdamp = float(np.exp(-p.rot_damping * dt))
     margin = jnp.asarray(contact.broadphase_margin(p), dtype)
 
-    def sub(carry, _):
+    def sub(carry, i):
         (x, v, Q, omega, rest, acc), warm = carry
         rest, limited = rate_limited_lag(p, rest, command, dt)
         l_hat, lv_hat, kappa_hat = rest_geometry(p, rest)
@@ -264,7 +264,9 @@ def _control_chunk(p, base, command, obst, ws, contacts_on, carry):
         if contacts_on:
             cs = contact.narrowphase(p, x, pairs, ok, opairs, ook, obst)
             v_free = v
-            v, ln, lt = contact.solve(p, cs, x, v, inv_mass, dt, ws, p.contact_iterations, warm)
+            # the first substep starts cold (new pairs); the later ones are warm-started
+            n_iter = jnp.where(i == 0, p.contact_iterations, p.contact_iterations_warm)
+            v, ln, lt = contact.solve(p, cs, x, v, inv_mass, dt, ws, n_iter, warm)
             warm = (ln, lt)
             if p.contact_follow:
                 omega = omega + _follow_rotation(x, Q, v - v_free)
@@ -286,7 +288,7 @@ def _control_chunk(p, base, command, obst, ws, contacts_on, carry):
         warm = (jnp.zeros((C,), dtype), jnp.zeros((C, 3), dtype))
     else:
         warm = None
-    (carry, _), _ = jax.lax.scan(sub, (carry, warm), None, length=p.n_substeps)
+    (carry, _), _ = jax.lax.scan(sub, (carry, warm), jnp.arange(p.n_substeps))
     return carry
 
 

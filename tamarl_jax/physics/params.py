@@ -38,7 +38,9 @@ class RodParams:
     Integrator: ``"implicit"`` (default): linearly implicit Euler with the exact Hessian of the
     elastic energy (refreshed every control step) and a per-rod block-tridiagonal solve,
     ``substeps`` per control step (0: 4); contact by velocity-level non-penetration with Coulomb
-    ``friction``, ``contact_iterations`` Jacobi iterations per substep, at most ``contact_pairs``
+    ``friction``, ``contact_iterations`` Jacobi iterations in the first substep of a control step
+    and ``contact_iterations_warm`` in the later ones (warm-started from the previous substep's
+    impulses), at most ``contact_pairs``
     arm-arm segment pairs and ``obstacle_pairs`` segment-sphere pairs per environment (0: 6 per arm
     but at least 3 per element, and 4 per arm). ``geometric_stiffness`` keeps the stress terms of
     the Hessian (False: Gauss-Newton, positive semi-definite); ``contact_follow`` turns element
@@ -87,7 +89,8 @@ class RodParams:
     geometric_stiffness: bool = True
     contact_follow: bool = True
     contact: bool = True
-    contact_iterations: int = 8
+    contact_iterations: int = 10
+    contact_iterations_warm: int = 4
     contact_pairs: int = 0
     obstacle_pairs: int = 0
 
@@ -138,10 +141,11 @@ class RodParams:
             raise ValueError("RodParams.forces='pyelastica' needs integrator='explicit'")
         _check("command_speed", self.command_speed, 0.0, 1.0, lo_open=True)
         _check("contact_iterations", self.contact_iterations, 1, 1000)
+        _check("contact_iterations_warm", self.contact_iterations_warm, 1, 1000)
         _check("contact_pairs", self.contact_pairs, 0, 10**6)
         _check("obstacle_pairs", self.obstacle_pairs, 0, 10**6)
         for name in ("n_arms", "n_nodes", "n_sections", "contact_candidates", "contact_interval", "obstacle_candidates",
-                     "substeps", "contact_iterations", "contact_pairs", "obstacle_pairs"):
+                     "substeps", "contact_iterations", "contact_iterations_warm", "contact_pairs", "obstacle_pairs"):
             if int(getattr(self, name)) != getattr(self, name):
                 raise ValueError(f"RodParams.{name}={getattr(self, name)!r} must be an integer")
 
