@@ -1,7 +1,7 @@
 """Full environment steps per second (physics + topology + tasks + observations + auto-reset).
 
 For each scenario and batch size B, times a jitted ``lax.scan`` of T steps of
-``VmapWrapper(AutoResetWrapper(env))`` under uniform random actions generated inside the program,
+``AutoResetWrapper(VmapWrapper(env))`` under uniform random actions generated inside the program,
 and reports environment steps per second (B * T / seconds) and compile time; the same environment
 on the reference physics model (``RodParams.reference()``, the earlier explicit 21-node model) is
 timed in the same process and printed as a ratio.
@@ -27,7 +27,7 @@ from tamarl_jax.physics import RodParams  # noqa: E402
 
 
 def rollout_program(env, steps: int):
-    venv = VmapWrapper(AutoResetWrapper(env))
+    venv = AutoResetWrapper(VmapWrapper(env))
     n, a = env.n_arms, env.action_size
 
     @jax.jit

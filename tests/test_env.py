@@ -210,6 +210,29 @@ def test_auto_reset_draws_a_new_layout_and_keeps_episode_metrics():
     assert set(obs) == {f"arm_{j}" for j in range(env.n_arms)} and bool(dones["__all__"])
 
 
+def test_batched_auto_reset_matches_the_per_env_one():
+    """AutoResetWrapper outside the batch (fresh episodes computed only when some env is done)
+    gives the same states as the per-env wrapper under vmap, with episodes ending on different
+    steps."""
+    env = make_env("simple", schedule={"control_steps": 1, "time_window": 3})
+    outer = AutoResetWrapper(VmapWrapper(env))
+    inner = VmapWrapper(AutoResetWrapper(env))
+    s = outer.reset(jax.random.split(jax.random.PRNGKey(0), 3))
+    # stagger the episodes: env i is i schedule steps into its window
+    ps = s.pipeline_state
+    s = s.replace(pipeline_state=ps.replace(tasks=ps.tasks.replace(t=jnp.arange(3, dtype=ps.tasks.t.dtype))))
+    a = jnp.zeros((3, env.n_arms, env.action_size))
+    so, si = s, s
+    dones = []
+    for _ in range(4):
+        so, si = jax.jit(outer.step)(so, a), jax.jit(inner.step)(si, a)
+        dones.append(np.asarray(so.done))
+        for x, y in zip(jax.tree.leaves((so.pipeline_state, so.obs, so.info)), jax.tree.leaves((si.pipeline_state, si.obs, si.info))):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    dones = np.array(dones)
+    assert dones.sum() >= 3 and not np.all(dones == dones[:, :1])  # resets on different steps
+
+
 def test_eval_layouts_are_reproducible_and_valid(simple):
     a = eval_layouts(simple, 6, seed=3)
     b = eval_layouts("simple", 6, seed=3)

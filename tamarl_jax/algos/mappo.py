@@ -35,7 +35,7 @@ from flax import struct
 from tamarl_jax.algos import networks as nets
 from tamarl_jax.algos.gae import gae
 from tamarl_jax.algos.value_norm import ValueNorm
-from tamarl_jax.envs.wrappers import AutoResetWrapper
+from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper
 from tamarl_jax.topology import dynamic_discount
 
 ALGOS = {
@@ -291,18 +291,17 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     actor = nets.Actor(a_size, hidden=cfg.hidden, init_log_std=cfg.init_log_std)
     critic = nets.Critic(hidden=cfg.hidden)
     tx = _optimizer(cfg)
-    auto = AutoResetWrapper(env)
+    venv = VmapWrapper(env)
+    auto = AutoResetWrapper(venv)
     eye = jnp.eye(n, dtype=jnp.float32)
     topo_cfg = getattr(env, "topo_cfg", None)
+    v_reset = auto.reset
 
-    def env_step(s, act):
-        """Auto-resetting step of one env that also returns the pre-reset global state."""
+    def v_step(s, act):
+        """Auto-resetting step of the batch of envs that also returns the pre-reset global states."""
         em = s.info["episode_metrics"]
-        nxt = env.step(s, act)
+        nxt = venv.step(s, act)
         return auto.reset_done(nxt, em), nxt.info["global_state"]
-
-    v_reset = jax.vmap(auto.reset)
-    v_step = jax.vmap(env_step)
 
     def raw_values(params, gs):
         ids = jnp.broadcast_to(eye, gs.shape[:-1] + (n, n))

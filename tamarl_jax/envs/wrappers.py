@@ -3,7 +3,11 @@
 ``AutoResetWrapper`` differs from brax's training wrapper of the same name on purpose: brax
 restores the first state of the episode, which would replay one layout forever; this one draws
 a new layout from the key carried in the state. The finished episode's metrics are kept in
-``info["episode_metrics"]`` (updated on the step where ``done`` is 1) so they can be logged.
+``info["episode_metrics"]`` (updated on the step where ``done`` is 1) so they can be logged. Like
+brax's, it wraps a single or a batched environment (``AutoResetWrapper(VmapWrapper(env))``); the
+fresh episodes are only computed on the steps where some environment of the batch is done
+(``lax.cond``; under a further ``vmap``, e.g. over seeds, the condition is batched and both
+branches run, with the same results).
 """
 
 from __future__ import annotations
@@ -14,12 +18,13 @@ from brax.envs.base import State, Wrapper
 
 
 class AutoResetWrapper(Wrapper):
-    """Resets an environment whose step returned ``done`` = 1 on a freshly sampled layout."""
+    """Resets an environment (single, or batched by :class:`VmapWrapper`) whose step returned
+    ``done`` = 1 on a freshly sampled layout."""
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
         state.info["episode_metrics"] = dict(state.metrics)
-        state.info["episode_done"] = jnp.zeros(())
+        state.info["episode_done"] = jnp.zeros_like(state.done)
         return state
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -39,17 +44,37 @@ class AutoResetWrapper(Wrapper):
         ``info["episode_metrics"]``) is replaced by the finished episode's metrics. Lets a
         learner read the pre-reset state (e.g. for truncation bootstrapping) before resetting."""
         done = state.done > 0
-        key, sub = jax.random.split(state.pipeline_state.key)
-        fresh = self.env.reset(sub)
-        fresh = fresh.replace(pipeline_state=fresh.pipeline_state.replace(key=jax.random.fold_in(key, 1)))
+        keys = _batched(jax.random.split, done.ndim)(state.pipeline_state.key)
+        key, sub = keys[..., 0, :], keys[..., 1, :]
+        names = [k for k in jax.eval_shape(self.env.reset, sub).info if k in state.info and k not in _TRANSITION]
+
+        def fresh(_):
+            s = self.env.reset(sub)
+            return s.obs, s.pipeline_state, {k: s.info[k] for k in names}
+
+        def kept(_):
+            return state.obs, state.pipeline_state, {k: state.info[k] for k in names}
+
+        obs, ps, fresh_info = jax.lax.cond(jnp.any(done), fresh, kept, None)
+        ps = ps.replace(key=_batched(lambda k: jax.random.fold_in(k, 1), done.ndim)(key))
         pick = lambda a, b: jnp.where(jnp.reshape(done, done.shape + (1,) * (a.ndim - done.ndim)), a, b)
-        info = {k: pick(fresh.info[k], v) if k in fresh.info else v for k, v in state.info.items()}
-        for k in ("arm_rewards", "arm_rewards_eval", "scheduler_reward", "agent_done", "truncated"):
-            info[k] = state.info[k]
+        info = {k: pick(fresh_info[k], v) if k in fresh_info else v for k, v in state.info.items()}
         info["episode_metrics"] = {k: jnp.where(done, state.metrics[k], episode_metrics[k]) for k in state.metrics}
-        info["episode_done"] = done.astype(jnp.float32)
-        ps = jax.tree.map(pick, fresh.pipeline_state, state.pipeline_state.replace(key=key))
-        return state.replace(pipeline_state=ps, obs=pick(fresh.obs, state.obs), metrics=state.metrics, info=info)
+        info["episode_done"] = done.astype(state.done.dtype)
+        ps = jax.tree.map(pick, ps, state.pipeline_state.replace(key=key))
+        return state.replace(pipeline_state=ps, obs=pick(obs, state.obs), metrics=state.metrics, info=info)
+
+
+def _batched(fn, ndim: int):
+    """``fn`` vmapped over ``ndim`` leading axes."""
+    for _ in range(ndim):
+        fn = jax.vmap(fn)
+    return fn
+
+
+# info entries that describe the transition just taken: kept through a reset
+_TRANSITION = ("arm_rewards", "arm_rewards_eval", "scheduler_reward", "agent_done", "truncated", "episode_metrics",
+               "episode_done")
 
 
 class VmapWrapper(Wrapper):
