@@ -183,3 +183,34 @@ def test_projection_direction():
         T.braid_init(jnp.zeros((2, 3)), direction=(0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="capacity"):
         T.braid_init(jnp.zeros((2, 3)), capacity=0)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 5), angle=st.floats(0.0, 3.0))
+def test_ordering_angle_is_a_rotation_of_the_points(seed, n, angle):
+    """Scanning with the in-plane axes turned by ``angle`` equals scanning the points turned by
+    -angle about the vertical with the default axes."""
+    knots = subdivide(random_polyline_motion(seed, n, 6), 5)
+    c, s = np.cos(angle), np.sin(angle)
+    turned = knots.copy()
+    turned[..., 0], turned[..., 1] = c * knots[..., 0] + s * knots[..., 1], -s * knots[..., 0] + c * knots[..., 1]
+    a = T.scan_braid(jnp.asarray(knots), capacity=128, angle=float(angle))
+    b = T.scan_braid(jnp.asarray(turned), capacity=128)
+    assert T.word(a) == T.word(b)
+
+
+def test_generic_angle_separates_mount_grids():
+    """Mounts on a grid tie along x (an idle arm's sway swaps them and emits letters); the
+    generic angle keeps every pair of mounts apart along e1 by at least a quarter of the spacing,
+    and the environments use it."""
+    from tamarl_jax.envs import make_env
+    from tamarl_jax.envs.layout import mount_positions
+
+    for name in ("simple", "medium", "complex"):
+        env = make_env(name)
+        m = mount_positions(env.cfg)
+        assert np.min(np.diff(np.sort(m[:, 0]))) == 0.0  # ties on the x axis
+        e1, _ = T.projection_axes((0.0, 0.0, 1.0), env.braid_angle)
+        gap = np.min(np.diff(np.sort(m @ np.asarray(e1))))
+        assert gap >= 0.25 * env.cfg.mount_spacing, (name, gap)
+        np.testing.assert_allclose(np.asarray(env.reset(jax.random.PRNGKey(0)).pipeline_state.braid.e1), np.asarray(e1), atol=1e-6)

@@ -28,7 +28,7 @@ from tamarl_jax.envs import observations as O
 from tamarl_jax.envs import rewards as R
 from tamarl_jax.envs import tasks as T
 from tamarl_jax.envs.config import EnvConfig, load, rod_params
-from tamarl_jax.envs.layout import Layout, n_obstacle_slots, sample_layout
+from tamarl_jax.envs.layout import Layout, mount_positions, n_obstacle_slots, sample_layout
 from tamarl_jax.envs.metrics import EpisodeStats, step_metrics, update_stats
 from tamarl_jax.envs.reach import ReachTable, reach_error, reach_table
 
@@ -68,6 +68,8 @@ class ArmsEnv(Env):
                                         n_max=cfg.n_arms, n_min=1)
         with jax.ensure_compile_time_eval():
             self._reach = reach_table(self.p)
+        # braid strands ordered along an in-plane axis on which no two mounts tie
+        self.braid_angle = topo.generic_angle(mount_positions(cfg))
 
     @property
     def n_arms(self) -> int:
@@ -125,7 +127,7 @@ class ArmsEnv(Env):
         tasks = T.init_state(self.spec, self.n_arms)
         tips = rod.x[:, -1]
         tasks, _ = T.apply_schedule(tasks, self.spec, self.greedy(tasks, layout, tips, None))
-        braid = topo.braid_init(tips, capacity=self.cfg.topology.braid_capacity)
+        braid = topo.braid_init(tips, capacity=self.cfg.topology.braid_capacity, angle=self.braid_angle)
         feats = topo.topo_features(rod.x, braid.length, self.topo_cfg)
         s = EnvState(rod=rod, layout=layout, tasks=tasks, braid=braid, topo=feats,
                      held=jnp.ones((self.n_arms,), bool), dist=self._dist(tasks, layout, tips),

@@ -7,6 +7,7 @@ Python) Garside normal form used to check the jitted braid scanner.
 from tamarl_jax.topology.braid import (
     BraidState,
     braid_init,
+    generic_angle,
     braid_update,
     projection_axes,
     push_letter,
@@ -36,7 +37,7 @@ from tamarl_jax.topology.risk import (
 )
 
 __all__ = [
-    "BraidState", "braid_init", "braid_update", "projection_axes", "push_letter", "scan_braid",
+    "BraidState", "braid_init", "braid_update", "generic_angle", "projection_axes", "push_letter", "scan_braid",
     "word", "TopoFeatures", "topo_features", "linking_and_writhe", "linking_matrix",
     "linking_number", "writhe", "writhes", "ENTANGLED", "SAFE", "STATUS_NAMES", "WARNING",
     "TopoConfig", "dynamic_discount", "entangled_pairs", "is_entangled", "n_concurrent",

@@ -3,8 +3,9 @@
 Each arm contributes one reference point per time step (its tip by default). Points are
 projected onto the plane perpendicular to ``direction``; the in-plane axes are (e1, e2) with
 e1 the normalised component of x (or of y when x is parallel to ``direction``) orthogonal to
-``direction`` and e2 = direction x e1, so the default vertical direction gives (x, y). Strands
-are ordered along e1. Between two time steps the points move on straight lines; whenever the
+``direction`` and e2 = direction x e1, so the default vertical direction gives (x, y); ``angle``
+turns both about ``direction`` (:func:`generic_angle` picks one that separates fixed points such
+as arm mounts on a grid, so that no two of them tie along e1). Strands are ordered along e1. Between two time steps the points move on straight lines; whenever the
 strands at positions i and i+1 (1-based) swap, the letter sigma_i^{+1} is emitted if the left
 strand (the one at position i before the swap) has the larger e2 coordinate at the crossing
 (it is "on top", the braidlab convention), sigma_i^{-1} otherwise. Several swaps within one step
@@ -70,11 +71,14 @@ class BraidState:
         return self.order
 
 
-def projection_axes(direction: Sequence[float] | jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Unit in-plane axes (e1, e2) of the plane perpendicular to ``direction``."""
+def projection_axes(direction: Sequence[float] | jax.Array, angle: float = 0.0) -> tuple[jax.Array, jax.Array]:
+    """Unit in-plane axes (e1, e2) of the plane perpendicular to ``direction``; ``angle`` [rad]
+    turns them about ``direction`` (from the x-based e1 towards e2)."""
     d = np.asarray(direction, dtype=np.float64)
     if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0.0:
         raise ValueError(f"direction must be a finite nonzero 3-vector, got {direction!r}")
+    if not np.isfinite(angle):
+        raise ValueError(f"angle must be finite, got {angle!r}")
     d = d / np.linalg.norm(d)
     ref = np.array([1.0, 0.0, 0.0])
     if abs(d @ ref) > 0.9:
@@ -82,7 +86,29 @@ def projection_axes(direction: Sequence[float] | jax.Array) -> tuple[jax.Array, 
     e1 = ref - (ref @ d) * d
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(d, e1)
+    e1, e2 = np.cos(angle) * e1 + np.sin(angle) * e2, -np.sin(angle) * e1 + np.cos(angle) * e2
     return jnp.asarray(e1), jnp.asarray(e2)
+
+
+def generic_angle(points: np.ndarray, direction: Sequence[float] = (0.0, 0.0, 1.0), n_angles: int = 3600) -> float:
+    """Ordering angle [rad] in [0, pi) for :func:`projection_axes` that spreads the projections
+    of fixed ``points`` (N, 3) (e.g. arm mounts on a grid) along e1 as evenly as possible: the
+    angle on a grid of ``n_angles`` that maximises the smallest gap between two points' e1
+    coordinates. With the x axis, mounts on a common grid column tie, and every small sway of
+    the hanging arms would emit letters."""
+    pts = np.asarray(points, np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+    if pts.shape[0] < 2:
+        return 0.0
+    best, best_gap = 0.0, -1.0
+    for a in np.arange(n_angles) * np.pi / n_angles:
+        e1, _ = projection_axes(direction, float(a))
+        u = np.sort(pts @ np.asarray(e1))
+        gap = float(np.min(np.diff(u)))
+        if gap > best_gap + 1e-12:
+            best, best_gap = float(a), gap
+    return best
 
 
 def push_letter(
@@ -122,15 +148,17 @@ def braid_init(
     *,
     direction: Sequence[float] = (0.0, 0.0, 1.0),
     capacity: int = 64,
+    angle: float = 0.0,
 ) -> BraidState:
-    """Scanner state at the first time step; points (N, 3) are the strands' reference points."""
+    """Scanner state at the first time step; points (N, 3) are the strands' reference points,
+    ordered along e1 of :func:`projection_axes` (``direction``, ``angle``)."""
     chex.assert_rank(points, 2)
     chex.assert_type(points, float)
     if points.shape[-1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {points.shape}")
     if not isinstance(capacity, int) or capacity < 1:
         raise ValueError(f"capacity must be an int >= 1, got {capacity!r}")
-    e1, e2 = projection_axes(direction)
+    e1, e2 = projection_axes(direction, angle)
     e1, e2 = e1.astype(points.dtype), e2.astype(points.dtype)
     u, w = _project(e1, e2, points)
     zero = jnp.zeros((), jnp.int32)
@@ -224,6 +252,7 @@ def scan_braid(
     *,
     direction: Sequence[float] = (0.0, 0.0, 1.0),
     capacity: int = 64,
+    angle: float = 0.0,
 ) -> BraidState:
     """Braid word of N strands whose reference points over T steps are ``points`` (T, N, 3).
 
@@ -233,7 +262,7 @@ def scan_braid(
     chex.assert_rank(points, 3)
     if points.shape[0] < 1:
         raise ValueError("points needs at least one time step (T >= 1)")
-    state = braid_init(points[0], direction=direction, capacity=capacity)
+    state = braid_init(points[0], direction=direction, capacity=capacity, angle=angle)
 
     def step(s, p):
         return braid_update(s, p), None
