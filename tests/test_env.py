@@ -95,6 +95,27 @@ def test_reward_terms_have_documented_signs(scripted_runs):
     np.testing.assert_allclose(np.asarray(rec["reward"]), np.asarray(rec["arm"]).mean(-1), rtol=1e-5, atol=1e-6)
 
 
+def test_topological_penalty_dead_zone_and_process_bonus():
+    """Constructed step: |Lk| below lk_safe is not charged, above it the penalty rises from 0 with
+    slope 1, an entangled pair adds a3; an arm completing its process gets the bonus."""
+    from tamarl_jax.envs import rewards as R
+    from tamarl_jax.envs.config import RewardConfig
+
+    n = 3
+    lk = jnp.array([[0.0, 0.2, 0.0], [0.2, 0.0, 0.4], [0.0, 0.4, 0.0]])
+    pairs = jnp.zeros((n, n), bool).at[1, 2].set(True).at[2, 1].set(True)
+    z = jnp.zeros((n,))
+    w = RewardConfig()
+    kw = dict(topology_reward=True, a3=5.0, lk_safe=0.25, tol=0.05, n_arms=n, assigned=jnp.zeros((n,), bool),
+              d_prev=z, d_now=z, work_done_arm=jnp.zeros((n,), bool), unsafe_frac=z, n_proc_done=jnp.int32(0),
+              n_task_done=jnp.int32(0), work_total=jnp.int32(0), tp=jnp.float32(0.0), idle=jnp.zeros((n,), bool))
+    t = R.compute(w, finished_arm=jnp.array([False, False, True]), lk=lk, pairs=pairs, **kw)
+    np.testing.assert_allclose(np.asarray(t.topo_local), [0.0, 0.15 + 5.0, 0.15 + 5.0], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(t.local), [0.0, 0.0, w.process_bonus], rtol=1e-6)
+    calm = R.compute(w, finished_arm=jnp.zeros((n,), bool), lk=0.6 * lk, pairs=jnp.zeros((n, n), bool), **kw)
+    np.testing.assert_array_equal(np.asarray(calm.topo_local), 0.0)  # |Lk| <= 0.24 everywhere
+
+
 def test_same_seed_same_rollout_and_vmapped_envs_independent(simple):
     n, a = simple.n_arms, simple.action_size
 
@@ -189,7 +210,8 @@ def test_topology_flags_change_observations_and_training_reward():
         s = env.reset(jax.random.PRNGKey(0))
         assert s.obs.shape == (env.n_arms, env.observation_size)
         assert s.info["global_state"].shape == (env.global_state_size,)
-    _, (arm, arm_eval, topo_local) = rollout_fn(blind, lambda s: wrap_policy(blind)(s.pipeline_state), 120, record)(jax.random.PRNGKey(0))
+    wrap = wrap_policy(blind, period_steps=200)  # winds past the penalty's dead zone within 300 steps
+    _, (arm, arm_eval, topo_local) = rollout_fn(blind, lambda s: wrap(s.pipeline_state), 300, record)(jax.random.PRNGKey(0))
     gap = np.asarray(arm_eval).mean(-1) - np.asarray(arm).mean(-1)
     np.testing.assert_allclose(gap, -blind.cfg.reward.topo_local * np.asarray(topo_local), rtol=1e-4, atol=1e-5)
     assert np.max(np.asarray(topo_local)) > 0

@@ -207,3 +207,19 @@ def test_tiny_training_run_seeds_under_vmap(tiny):
     assert not np.array_equal(np.asarray(m_a["loss"][0]), np.asarray(m_a["loss"][1]))
     assert built.trainer.config.dynamic_discount and built.trainer.env.cfg.topology.aware
     np.testing.assert_array_equal(np.asarray(m_a["episodes"]), [[4, 4], [4, 4]])
+
+
+def test_discount_is_per_schedule_step():
+    """gamma and eq. 28 are per schedule step: over control_steps control steps the product of the
+    per-step discounts is the schedule-step value; the switch restores the per-step values."""
+    from tamarl_jax.algos.mappo import step_discount
+    from tamarl_jax.topology import TopoConfig
+
+    status = jnp.array([0, 1, 2])
+    ta = MAPPOConfig.for_algo("ta_mappo")
+    g = np.asarray(step_discount(ta, status, TopoConfig(), 4))
+    np.testing.assert_allclose(g ** 4, [0.99, 0.95, 0.90], rtol=1e-6)
+    plain = MAPPOConfig.for_algo("mappo", discount_per_schedule_step=False)
+    np.testing.assert_allclose(np.asarray(step_discount(plain, status, TopoConfig(), 4)), 0.99, rtol=1e-7)
+    np.testing.assert_allclose(np.asarray(step_discount(MAPPOConfig.for_algo("mappo"), status, TopoConfig(), 5)) ** 5,
+                               0.99, rtol=1e-6)

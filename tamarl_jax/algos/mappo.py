@@ -12,7 +12,8 @@ trained on arm j's own reward, with targets normalised by a running ``ValueNorm`
 ending at the time window are truncations, not terminations: the value of the final
 (pre-reset) global state is added to the last reward as gamma * V(s_T) before GAE cuts the
 trace. TA-MAPPO = the env's topology state and reward switched on and the dynamic discount of
-eq. 28 (gamma_t from the topology status of s_t); MAPPO = both off, fixed gamma.
+eq. 28 (gamma_t from the topology status of s_t; gamma and eq. 28 are per schedule step, applied per
+control step as gamma^(1 / control_steps)); MAPPO = both off, fixed gamma.
 
 Extension points (``Hooks``): ``action_filter(actions, env_state) -> actions`` is applied to
 the squashed actions before the env step (a safety layer: the log-probability stays that of the
@@ -61,6 +62,9 @@ class MAPPOConfig:
     value_clip: clip range of the value update in normalised units (0 disables). max_grad_norm:
     global gradient-norm clip. hidden: MLP widths of actor and critic. init_log_std: initial
     policy log standard deviation. value_norm_beta: decay of the ValueNorm moments.
+    discount_per_schedule_step: ``gamma`` and the eq. 28 discounts are per schedule step (the
+    paper's time unit), applied per control step as gamma^(1 / control_steps); False applies
+    them per control step as they are.
     """
 
     algo: str = "ta_mappo"
@@ -85,6 +89,7 @@ class MAPPOConfig:
     hidden: tuple = (128, 128)
     init_log_std: float = -0.5
     value_norm_beta: float = 0.999
+    discount_per_schedule_step: bool = True
 
     @staticmethod
     def for_algo(algo: str, **fields) -> "MAPPOConfig":
@@ -108,7 +113,7 @@ class MAPPOConfig:
         need(self.algo in ALGOS, "algo", f"one of {sorted(ALGOS)}")
         need(isinstance(self.scenario, str) and bool(self.scenario), "scenario", "a scenario name or YAML path")
         need(isinstance(self.env_overrides, dict), "env_overrides", "a mapping of env config overrides")
-        for f in ("topology_state", "topology_reward", "dynamic_discount"):
+        for f in ("topology_state", "topology_reward", "dynamic_discount", "discount_per_schedule_step"):
             need(isinstance(getattr(self, f), bool), f, "true or false")
         for f in ("num_envs", "rollout_len", "num_updates", "epochs", "minibatch_size"):
             need(is_int(getattr(self, f)) and getattr(self, f) >= 1, f, "an integer >= 1")
@@ -282,6 +287,17 @@ def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: opt
     return params, opt_state, jax.tree.map(jnp.mean, info)
 
 
+def step_discount(cfg: MAPPOConfig, status: jax.Array, topo_cfg, control_steps: int) -> jax.Array:
+    """Discount of one control step (float32, shape of ``status``): eq. 28's gamma of the status
+    (``dynamic_discount``) or the fixed ``gamma``, per schedule step, raised to 1 / control_steps
+    (``discount_per_schedule_step``)."""
+    if cfg.dynamic_discount:
+        gamma = dynamic_discount(status, topo_cfg)
+    else:
+        gamma = jnp.full(jnp.shape(status), cfg.gamma, jnp.float32)
+    return gamma ** (1.0 / control_steps) if cfg.discount_per_schedule_step else gamma
+
+
 def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer:
     """Build the training functions of ``config`` (``env`` defaults to ``make_env_for(config)``)."""
     cfg = config.validate()
@@ -295,6 +311,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     auto = AutoResetWrapper(venv)
     eye = jnp.eye(n, dtype=jnp.float32)
     topo_cfg = getattr(env, "topo_cfg", None)
+    control_steps = getattr(getattr(getattr(env, "cfg", None), "schedule", None), "control_steps", 1)
     v_reset = auto.reset
 
     def v_step(s, act):
@@ -333,10 +350,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         v_raw = raw_values(params, gs)
         v = vn.denormalize(v_raw)
         status = s.pipeline_state.topo.status
-        if cfg.dynamic_discount:
-            gamma = dynamic_discount(status, topo_cfg)
-        else:
-            gamma = jnp.full(status.shape, cfg.gamma, jnp.float32)
+        gamma = step_discount(cfg, status, topo_cfg, control_steps)
         s2, final_gs = v_step(s, act)
         trunc = s2.info["truncated"]
         boot = (gamma * trunc)[:, None] * values(params, vn, final_gs)

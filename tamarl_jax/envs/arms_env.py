@@ -200,8 +200,9 @@ class ArmsEnv(Env):
         idle = T.idle_arms(tasks, self.spec, self.n_arms)
         unsafe = self._unsafe_fraction(rod, s.layout)
         w = cfg.reward
-        terms = R.compute(w, topology_reward=cfg.topology.reward, a3=self.topo_cfg.a3, tol=cfg.target_tolerance,
-                          n_arms=self.n_arms, assigned=assigned, d_prev=s.dist, d_now=d_now, work_done_arm=worked_arm,
+        terms = R.compute(w, topology_reward=cfg.topology.reward, a3=self.topo_cfg.a3, lk_safe=cfg.topology.lk_safe,
+                          tol=cfg.target_tolerance, n_arms=self.n_arms, assigned=assigned, d_prev=s.dist, d_now=d_now,
+                          work_done_arm=worked_arm, finished_arm=boundary & adv.arm_finished,
                           unsafe_frac=unsafe, n_proc_done=n_proc, n_task_done=n_task, work_total=work,
                           lk=feats.lk, pairs=feats.pairs, tp=feats.tp, idle=idle)
         timeout = tasks.t >= cfg.schedule.time_window

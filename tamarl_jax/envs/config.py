@@ -60,6 +60,7 @@ class RewardConfig:
     """Weights of the arm reward (eq. 26) and the scheduler reward (eq. 25); see envs/rewards.py."""
 
     local: float = 1.0
+    process_bonus: float = 2.0
     precision: float = 0.5
     safety: float = 0.5
     collab: float = 0.2
@@ -74,9 +75,11 @@ class RewardConfig:
 class TopologyConfig:
     """Topology in the loop: risk-score parameters (topology.TopoConfig), braid buffer capacity,
     and whether the observation carries S_topo (``aware``) and the reward the topological
-    penalties (``reward``)."""
+    penalties (``reward``). ``lk_safe``: the dead zone of the arms' topological penalty, |Lk|
+    below it is not charged (bent neighbours that reach past each other stay near 0.1-0.2)."""
 
     c1: float = 10.0
+    lk_safe: float = 0.25
     lk_entangled: float = 0.5
     tp_warning: float = 0.3
     braid_capacity: int = 64
@@ -167,6 +170,7 @@ def validate(cfg: EnvConfig) -> EnvConfig:
     t = cfg.topology
     _num("topology.c1", t.c1, 0.0, 1e6, lo_open=True)
     _num("topology.lk_entangled", t.lk_entangled, 0.0, 10.0, lo_open=True)
+    _num("topology.lk_safe", t.lk_safe, 0.0, t.lk_entangled)
     _num("topology.tp_warning", t.tp_warning, 0.0, 1e6, lo_open=True)
     _num("topology.braid_capacity", t.braid_capacity, 1, 4096, integer=True)
     try:

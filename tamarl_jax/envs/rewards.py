@@ -7,12 +7,15 @@ tol the target tolerance, L the arm length):
           - w_topo_local Phi_local
 
   R_local      = (d_j(t-1) - d_j(t)) / tol for an assigned arm (approach progress), plus 1 for
-                 each schedule step of process work the arm completes;           (>= 0 when approaching)
+                 each schedule step of process work the arm completes, plus
+                 w_process_bonus / w_local when the arm completes its process;   (>= 0 when approaching)
   R_precision  = exp(-(d_j / tol)^2) for an assigned arm, 0 otherwise;            (in [0, 1])
   R_safety     = -(fraction of the arm's nodes violating C1 clearance or the workspace
                  + fraction whose speed exceeds v_max);                           (<= 0)
   R_collab     = processes completed by the team this step / N;                  (>= 0)
-  Phi_local    = max_k |Lk_jk| + a3 * [arm j is in an entangled pair].           (>= 0)
+  Phi_local    = max(0, max_k |Lk_jk| - lk_safe) + a3 * [arm j is in an entangled pair]
+                 (no charge below the dead zone lk_safe, so reaching past a neighbour is not
+                 punished);                                                      (>= 0)
 
 Scheduler, per control step:
 
@@ -54,15 +57,18 @@ class RewardTerms:
     scheduler_eval: jax.Array
 
 
-def compute(w, *, topology_reward: bool, a3: float, tol: float, n_arms: int, assigned, d_prev, d_now,
-            work_done_arm, unsafe_frac, n_proc_done, n_task_done, work_total, lk, pairs, tp, idle) -> RewardTerms:
+def compute(w, *, topology_reward: bool, a3: float, lk_safe: float, tol: float, n_arms: int, assigned, d_prev,
+            d_now, work_done_arm, finished_arm, unsafe_frac, n_proc_done, n_task_done, work_total, lk, pairs, tp,
+            idle) -> RewardTerms:
     """All reward terms of one control step; see the module docstring for each definition."""
     f = jnp.float32
-    local = jnp.where(assigned, (d_prev - d_now) / tol, 0.0) + work_done_arm.astype(f)
+    bonus = w.process_bonus / w.local if w.local > 0 else 0.0
+    local = (jnp.where(assigned, (d_prev - d_now) / tol, 0.0) + work_done_arm.astype(f)
+             + bonus * finished_arm.astype(f))
     precision = jnp.where(assigned, jnp.exp(-((d_now / tol) ** 2)), 0.0)
     safety = -unsafe_frac
     collab = jnp.full((n_arms,), n_proc_done / n_arms, f)
-    topo_local = jnp.max(jnp.abs(lk), axis=-1) + a3 * jnp.any(pairs, axis=-1).astype(f)
+    topo_local = jnp.maximum(jnp.max(jnp.abs(lk), axis=-1) - lk_safe, 0.0) + a3 * jnp.any(pairs, axis=-1).astype(f)
     base = w.local * local + w.precision * precision + w.safety * safety + w.collab * collab
     arm_eval = base - w.topo_local * topo_local
     task = (n_proc_done + n_task_done).astype(f)

@@ -132,12 +132,14 @@ class TaskState:
 @struct.dataclass
 class StepInfo:
     """Per-step counts from ``advance``: processes and tasks completed in the step, work done in
-    the step (schedule steps of work, summed over processes), and whether every task is done."""
+    the step (schedule steps of work, summed over processes), whether every task is done, and
+    ``arm_finished`` (N,) bool: the arms whose process was completed in the step."""
 
     n_processes_done: jax.Array
     n_tasks_done: jax.Array
     work: jax.Array
     all_done: jax.Array
+    arm_finished: jax.Array
 
 
 def _n_arms(state: TaskState, n_arms: Optional[int]) -> int:
@@ -328,6 +330,7 @@ def advance(state: TaskState, spec: TaskSpec, at_target: jax.Array) -> tuple[Tas
         n_tasks_done=jnp.sum(finished & (current >= n_proc)).astype(jnp.int32),
         work=jnp.sum(worked).astype(jnp.int32),
         all_done=all_done,
+        arm_finished=jnp.any(onehot & finished[None, :], axis=1),
     )
     return new_state, info
 
