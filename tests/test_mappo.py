@@ -92,7 +92,7 @@ def test_value_norm_tracks_mean_and_std_and_round_trips():
 
 
 @pytest.mark.parametrize("field,value", [("clip_eps", 1.5), ("lr", -1.0), ("num_envs", 0), ("gamma", 0.0),
-                                         ("hidden", ()), ("dynamic_discount", "yes")])
+                                         ("hidden", ()), ("dynamic_discount", "yes"), ("time_limit", "never")])
 def test_config_rejects_bad_fields_naming_them(field, value):
     with pytest.raises(ConfigError, match=f"mappo.{field}"):
         dataclasses.replace(MAPPOConfig(), **{field: value}).validate()
@@ -124,9 +124,8 @@ def test_ppo_update_moves_policy_toward_rewarded_action():
     b = 256
     obs = jnp.ones((b, 2), jnp.float32)
     gs = jnp.ones((b, 2), jnp.float32)
-    ids = jnp.ones((b, 1), jnp.float32)
     k_a, k_c = jax.random.split(jax.random.PRNGKey(0))
-    params = {"actor": actor.init(k_a, obs[:1]), "critic": critic.init(k_c, gs[:1], ids[:1])}
+    params = {"actor": actor.init(k_a, obs[:1]), "critic": critic.init(k_c, gs[:1], obs[:1])}
 
     def one(carry, key):
         params, opt, vn = carry
@@ -134,11 +133,11 @@ def test_ppo_update_moves_policy_toward_rewarded_action():
         mean, log_std = actor.apply(params["actor"], obs)
         u, a, logp = nets.sample_squashed(k1, mean, log_std)
         r = -jnp.sum(jnp.square(a - a_star), -1)
-        raw = critic.apply(params["critic"], gs, ids)
+        raw = critic.apply(params["critic"], gs, obs)
         v = vn.denormalize(raw)
         adv, ret = gae(r[None], v[None], jnp.ones((1, b)), jnp.full((1, b), 0.99), jnp.zeros(b), 0.95)
         vn = vn.update(ret)
-        batch = Batch(obs=obs, global_state=gs, agent_id=ids, u=u, log_prob=logp, value_raw=raw, advantage=adv[0],
+        batch = Batch(obs=obs, global_state=gs, u=u, log_prob=logp, value_raw=raw, advantage=adv[0],
                       target=ret[0], status=jnp.zeros(b, jnp.int32))
         params, opt, info = ppo_update(cfg, actor, critic, tx, params, opt, vn, batch, k2)
         return (params, opt, vn), (jnp.mean(r), info["pg_loss"])
@@ -163,15 +162,14 @@ def test_value_clip_is_centred_on_the_rollout_prediction():
     key = jax.random.PRNGKey(3)
     obs = jax.random.normal(key, (b, 3))
     gs = jax.random.normal(jax.random.fold_in(key, 1), (b, 4))
-    ids = jnp.ones((b, 1))
-    params = {"actor": actor.init(key, obs[:1]), "critic": critic.init(key, gs[:1], ids[:1])}
-    raw = critic.apply(params["critic"], gs, ids)
+    params = {"actor": actor.init(key, obs[:1]), "critic": critic.init(key, gs[:1], obs[:1])}
+    raw = critic.apply(params["critic"], gs, obs)
     mean, log_std = actor.apply(params["actor"], obs)
     u = mean
     logp = nets.squashed_log_prob(mean, log_std, u)
     vn = ValueNorm.init().update(jnp.full((b,), 5.0) + jax.random.normal(key, (b,)))
     target = vn.denormalize(jax.random.normal(jax.random.fold_in(key, 2), (b,)))
-    batch = Batch(obs=obs, global_state=gs, agent_id=ids, u=u, log_prob=logp, value_raw=raw,
+    batch = Batch(obs=obs, global_state=gs, u=u, log_prob=logp, value_raw=raw,
                   advantage=jnp.linspace(-1, 1, b), target=target, status=jnp.zeros(b, jnp.int32))
     _, clipped = ppo_loss(params, cfg, actor, critic, vn, batch)
     _, plain = ppo_loss(params, dataclasses.replace(cfg, value_clip=0.0), actor, critic, vn, batch)
@@ -223,3 +221,21 @@ def test_discount_is_per_schedule_step():
     np.testing.assert_allclose(np.asarray(step_discount(plain, status, TopoConfig(), 4)), 0.99, rtol=1e-7)
     np.testing.assert_allclose(np.asarray(step_discount(MAPPOConfig.for_algo("mappo"), status, TopoConfig(), 5)) ** 5,
                                0.99, rtol=1e-6)
+
+
+def test_time_limit_is_terminal_with_time_left_or_bootstrapped_without():
+    """Either the window end is terminal and the critic sees the time left, or it is bootstrapped
+    with gamma V(s_T) and the time left is hidden; never both."""
+    from tamarl_jax.algos.mappo import make_env_for, truncation_bootstrap
+
+    gamma, trunc = jnp.array([0.9, 0.9]), jnp.array([1.0, 0.0])
+    v = jnp.array([[2.0, 4.0], [2.0, 4.0]])
+    term = MAPPOConfig.for_algo("mappo")
+    boot = MAPPOConfig.for_algo("mappo", time_limit="bootstrap")
+    np.testing.assert_array_equal(np.asarray(truncation_bootstrap(term, gamma, trunc, v)), 0.0)
+    np.testing.assert_allclose(np.asarray(truncation_bootstrap(boot, gamma, trunc, v)), [[1.8, 3.6], [0.0, 0.0]], rtol=1e-6)
+    env_t, env_b = make_env_for(term), make_env_for(boot)
+    assert env_t.cfg.obs_time_left and not env_b.cfg.obs_time_left
+    s_t, s_b = env_t.reset(jax.random.PRNGKey(0)), env_b.reset(jax.random.PRNGKey(0))
+    diff = np.nonzero(np.asarray(s_t.info["global_state"]) != np.asarray(s_b.info["global_state"]))[0]
+    assert diff.size == 1 and float(s_t.info["global_state"][diff[0]]) == 1.0  # the full window left

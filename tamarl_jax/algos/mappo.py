@@ -7,11 +7,14 @@ scans ``n`` updates; ``Trainer.train(key)`` = init + ``num_updates`` updates, so
 ``jax.jit(jax.vmap(trainer.train))(keys)`` trains several seeds in one program.
 
 Design: a shared actor over local observations (they carry the arm one-hot); a tanh-squashed
-diagonal Gaussian (``networks``); a per-agent centralised critic V(global_state, one-hot_j)
+diagonal Gaussian (``networks``); an agent-specific centralised critic V(global_state, o_j) (o_j the arm's
+own observation, which carries its one-hot)
 trained on arm j's own reward, with targets normalised by a running ``ValueNorm``. Episodes
 ending at the time window are truncations, not terminations: the value of the final
 (pre-reset) global state is added to the last reward as gamma * V(s_T) before GAE cuts the
-trace. TA-MAPPO = the env's topology state and reward switched on and the dynamic discount of
+trace (``time_limit = "bootstrap"``, with the time left hidden from the critic), or the window
+end is terminal and the critic sees the time left (``"terminal"``, the default: the window is the
+maintenance job's deadline). TA-MAPPO = the env's topology state and reward switched on and the dynamic discount of
 eq. 28 (gamma_t from the topology status of s_t; gamma and eq. 28 are per schedule step, applied per
 control step as gamma^(1 / control_steps)); MAPPO = both off, fixed gamma.
 
@@ -64,7 +67,9 @@ class MAPPOConfig:
     policy log standard deviation. value_norm_beta: decay of the ValueNorm moments.
     discount_per_schedule_step: ``gamma`` and the eq. 28 discounts are per schedule step (the
     paper's time unit), applied per control step as gamma^(1 / control_steps); False applies
-    them per control step as they are.
+    them per control step as they are. time_limit: "terminal" (the window end is a terminal state;
+    the critic's global state carries the time left) or "bootstrap" (the window end is a
+    truncation, bootstrapped with gamma V(s_T); the time left is hidden from the critic).
     """
 
     algo: str = "ta_mappo"
@@ -90,6 +95,7 @@ class MAPPOConfig:
     init_log_std: float = -0.5
     value_norm_beta: float = 0.999
     discount_per_schedule_step: bool = True
+    time_limit: str = "terminal"
 
     @staticmethod
     def for_algo(algo: str, **fields) -> "MAPPOConfig":
@@ -111,6 +117,7 @@ class MAPPOConfig:
             return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
         need(self.algo in ALGOS, "algo", f"one of {sorted(ALGOS)}")
+        need(self.time_limit in ("terminal", "bootstrap"), "time_limit", "'terminal' or 'bootstrap'")
         need(isinstance(self.scenario, str) and bool(self.scenario), "scenario", "a scenario name or YAML path")
         need(isinstance(self.env_overrides, dict), "env_overrides", "a mapping of env config overrides")
         for f in ("topology_state", "topology_reward", "dynamic_discount", "discount_per_schedule_step"):
@@ -144,6 +151,7 @@ def make_env_for(config: MAPPOConfig):
 
     ov = dict(config.env_overrides)
     ov["topology"] = {**(ov.get("topology") or {}), "aware": config.topology_state, "reward": config.topology_reward}
+    ov["obs_time_left"] = config.time_limit == "terminal"
     return make_env(config.scenario, **ov)
 
 
@@ -187,7 +195,6 @@ class Batch:
 
     obs: jax.Array
     global_state: jax.Array
-    agent_id: jax.Array
     u: jax.Array
     log_prob: jax.Array
     value_raw: jax.Array
@@ -243,7 +250,7 @@ def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Cri
     ratio = jnp.exp(log_ratio)
     adv = (mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8)
     pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv))
-    v = critic.apply(params["critic"], mb.global_state, mb.agent_id)
+    v = critic.apply(params["critic"], mb.global_state, mb.obs)
     tgt = vn.normalize(mb.target)
     v_err = jnp.square(v - tgt)
     if cfg.value_clip > 0:
@@ -298,6 +305,15 @@ def step_discount(cfg: MAPPOConfig, status: jax.Array, topo_cfg, control_steps: 
     return gamma ** (1.0 / control_steps) if cfg.discount_per_schedule_step else gamma
 
 
+def truncation_bootstrap(cfg: MAPPOConfig, gamma: jax.Array, truncated: jax.Array, v_final: jax.Array) -> jax.Array:
+    """Term (E, N) added to the last reward of an episode cut at the window end: gamma V(s_T) of
+    the final pre-reset state with ``time_limit = "bootstrap"``, 0 with ``"terminal"``.
+    ``gamma``, ``truncated`` (E,); ``v_final`` (E, N)."""
+    if cfg.time_limit == "terminal":
+        return jnp.zeros_like(v_final)
+    return (gamma * truncated)[:, None] * v_final
+
+
 def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer:
     """Build the training functions of ``config`` (``env`` defaults to ``make_env_for(config)``)."""
     cfg = config.validate()
@@ -309,30 +325,30 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     tx = _optimizer(cfg)
     venv = VmapWrapper(env)
     auto = AutoResetWrapper(venv)
-    eye = jnp.eye(n, dtype=jnp.float32)
     topo_cfg = getattr(env, "topo_cfg", None)
     control_steps = getattr(getattr(getattr(env, "cfg", None), "schedule", None), "control_steps", 1)
     v_reset = auto.reset
 
     def v_step(s, act):
-        """Auto-resetting step of the batch of envs that also returns the pre-reset global states."""
+        """Auto-resetting step of the batch of envs that also returns the pre-reset global states
+        and observations."""
         em = s.info["episode_metrics"]
         nxt = venv.step(s, act)
-        return auto.reset_done(nxt, em), nxt.info["global_state"]
+        return auto.reset_done(nxt, em), nxt.info["global_state"], nxt.obs
 
-    def raw_values(params, gs):
-        ids = jnp.broadcast_to(eye, gs.shape[:-1] + (n, n))
+    def raw_values(params, gs, obs):
+        """Normalised V (..., N) of each arm from the global state (..., G) and its observation (..., N, O)."""
         g = jnp.broadcast_to(gs[..., None, :], gs.shape[:-1] + (n, gs.shape[-1]))
-        return critic.apply(params["critic"], g, ids)
+        return critic.apply(params["critic"], g, obs)
 
-    def values(params, vn, gs):
-        return vn.denormalize(raw_values(params, gs))
+    def values(params, vn, gs, obs):
+        return vn.denormalize(raw_values(params, gs, obs))
 
     def init(key: jax.Array) -> TrainState:
         k_a, k_c, k_env, key = jax.random.split(key, 4)
         obs = jnp.zeros((1, env.observation_size), jnp.float32)
         gs = jnp.zeros((1, env.global_state_size), jnp.float32)
-        params = {"actor": actor.init(k_a, obs), "critic": critic.init(k_c, gs, eye[:1])}
+        params = {"actor": actor.init(k_a, obs), "critic": critic.init(k_c, gs, obs)}
         if hooks.aux_params is not None:
             params["aux"] = hooks.aux_params
         es = v_reset(jax.random.split(k_env, cfg.num_envs))
@@ -347,13 +363,12 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         if hooks.action_filter is not None:
             act = hooks.action_filter(act, s)
         gs = s.info["global_state"]
-        v_raw = raw_values(params, gs)
+        v_raw = raw_values(params, gs, s.obs)
         v = vn.denormalize(v_raw)
         status = s.pipeline_state.topo.status
         gamma = step_discount(cfg, status, topo_cfg, control_steps)
-        s2, final_gs = v_step(s, act)
-        trunc = s2.info["truncated"]
-        boot = (gamma * trunc)[:, None] * values(params, vn, final_gs)
+        s2, final_gs, final_obs = v_step(s, act)
+        boot = truncation_bootstrap(cfg, gamma, s2.info["truncated"], values(params, vn, final_gs, final_obs))
         reward = s2.info["arm_rewards"]
         bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
@@ -371,15 +386,14 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     def update(ts: TrainState, _):
         (params, vn, es, key), (traj, ep) = jax.lax.scan(
             rollout_step, (ts.params, ts.value_norm, ts.env_state, ts.key), None, cfg.rollout_len)
-        last_v = values(params, vn, es.info["global_state"])
+        last_v = values(params, vn, es.info["global_state"], es.obs)
         bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))
         adv, ret = gae(traj.reward + traj.bootstrap, traj.value, bt(traj.done), bt(traj.gamma), last_v, cfg.gae_lambda)
         vn = vn.update(ret)
         t, e = cfg.rollout_len, cfg.num_envs
-        ids = jnp.broadcast_to(eye, (t, e, n, n))
         gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
         flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
-        batch = Batch(obs=flat(traj.obs), global_state=flat(gs), agent_id=flat(ids), u=flat(traj.u),
+        batch = Batch(obs=flat(traj.obs), global_state=flat(gs), u=flat(traj.u),
                       log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv),
                       target=flat(ret), status=flat(bt(traj.status)))
         key, k = jax.random.split(key)

@@ -39,13 +39,14 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Centralised critic: (global state (..., G), agent one-hot (..., N)) -> normalised V (...)."""
+    """Centralised, agent-specific critic: (global state (..., G), the agent's own local
+    observation (..., O), which carries its one-hot) -> normalised V (...)."""
 
     hidden: Sequence[int] = (128, 128)
 
     @nn.compact
-    def __call__(self, global_state: jax.Array, agent_id: jax.Array) -> jax.Array:
-        x = jnp.concatenate([global_state, agent_id], axis=-1)
+    def __call__(self, global_state: jax.Array, agent_obs: jax.Array) -> jax.Array:
+        x = jnp.concatenate([global_state, agent_obs], axis=-1)
         for h in self.hidden:
             x = nn.tanh(_dense(h, np.sqrt(2))(x))
         return _dense(1, 1.0)(x)[..., 0]

@@ -94,6 +94,8 @@ class EnvConfig:
     is a static equilibrium tip position of its arm (envs/layout.py) moved by up to
     ``target_jitter`` m.
     ``concurrency`` caps the number of busy arms by eq. 27 (with ``topology.aware``).
+    ``obs_time_left``: the global state carries the time left of the window (else that entry is 0:
+    a learner that bootstraps at the window end must not see it).
     ``physics`` holds physics.RodParams overrides as sorted (field, value) pairs."""
 
     name: str = "simple"
@@ -104,6 +106,7 @@ class EnvConfig:
     target_jitter: float = 0.01
     obs_nodes: int = 5
     obs_obstacles: int = 2
+    obs_time_left: bool = True
     concurrency: bool = False
     physics: tuple = ()
     obstacles: ObstacleConfig = ObstacleConfig()

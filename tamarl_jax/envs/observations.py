@@ -99,7 +99,7 @@ def global_state(env, s) -> jax.Array:
     """Global state for centralised critics: all arms' subsampled shapes and velocities, the
     targets, per task its progress fraction and ready flag, the allocation one-hot, the arms'
     held flags, every obstacle slot (world-frame centre / L, radius / L; zeros when
-    inactive), time left, the schedule-phase fraction, and with ``topology.aware`` the upper
+    inactive), time left (0 without ``obs_time_left``), the schedule-phase fraction, and with ``topology.aware`` the upper
     triangle of Lk, all Wr, |Br|, TP and status."""
     p, cfg = env.p, env.cfg
     from tamarl_jax.envs import tasks as T
@@ -112,7 +112,7 @@ def global_state(env, s) -> jax.Array:
     prog = T.progress(s.tasks, env.spec)
     ready = T.ready_mask(s.tasks, env.spec).astype(jnp.float32)
     alloc = jax.nn.one_hot(s.tasks.assignment + 1, cfg.n_targets + 1).reshape(-1)
-    left = 1.0 - s.tasks.t / cfg.schedule.time_window
+    left = (1.0 - s.tasks.t / cfg.schedule.time_window) if cfg.obs_time_left else jnp.zeros(())
     phase = schedule_phase(env, s)
     ob = s.layout.obstacles
     obst = jnp.where(ob.active[:, None], jnp.concatenate([ob.center, ob.radius[:, None]], -1) / L, 0.0)
