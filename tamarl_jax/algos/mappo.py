@@ -7,16 +7,16 @@ scans ``n`` updates; ``Trainer.train(key)`` = init + ``num_updates`` updates, so
 ``jax.jit(jax.vmap(trainer.train))(keys)`` trains several seeds in one program.
 
 Design: a shared actor over local observations (they carry the arm one-hot); a tanh-squashed
-diagonal Gaussian (``networks``); an agent-specific centralised critic V(global_state, o_j) (o_j the arm's
-own observation, which carries its one-hot)
-trained on arm j's own reward, with targets normalised by a running ``ValueNorm``. Episodes
-ending at the time window are truncations, not terminations: the value of the final
-(pre-reset) global state is added to the last reward as gamma * V(s_T) before GAE cuts the
-trace (``time_limit = "bootstrap"``, with the time left hidden from the critic), or the window
-end is terminal and the critic sees the time left (``"terminal"``, the default: the window is the
-maintenance job's deadline). TA-MAPPO = the env's topology state and reward switched on and the dynamic discount of
-eq. 28 (gamma_t from the topology status of s_t; gamma and eq. 28 are per schedule step, applied per
-control step as gamma^(1 / control_steps)); MAPPO = both off, fixed gamma.
+diagonal Gaussian (``networks``); an agent-specific centralised critic V(global_state, o_j), with
+o_j the arm's own observation, trained on arm j's own reward, with targets normalised by a
+running ``ValueNorm``. The time window is handled one way (``time_limit``): its end is terminal
+and the critic sees the time left (``"terminal"``, the default: the window is the maintenance
+job's deadline), or it is a truncation, the value of the final (pre-reset) global state added to
+the last reward as gamma * V(s_T) before GAE cuts the trace, with the time left hidden from the
+critic (``"bootstrap"``). TA-MAPPO = the env's topology state and reward switched on and the
+dynamic discount of eq. 28 (gamma_t from the topology status of s_t); MAPPO = both off, fixed
+gamma. gamma and eq. 28 are per schedule step, applied per control step as
+gamma^(1 / control_steps).
 
 Extension points (``Hooks``): ``action_filter(actions, env_state) -> actions`` is applied to
 the squashed actions before the env step (a safety layer: the log-probability stays that of the
