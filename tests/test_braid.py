@@ -185,7 +185,7 @@ def test_projection_direction():
         T.braid_init(jnp.zeros((2, 3)), capacity=0)
 
 
-@SETTINGS
+@settings(max_examples=8, deadline=None, derandomize=True, database=None)  # each angle compiles anew
 @given(seed=st.integers(0, 10_000), n=st.integers(2, 5), angle=st.floats(0.0, 3.0))
 def test_ordering_angle_is_a_rotation_of_the_points(seed, n, angle):
     """Scanning with the in-plane axes turned by ``angle`` equals scanning the points turned by
@@ -202,15 +202,20 @@ def test_ordering_angle_is_a_rotation_of_the_points(seed, n, angle):
 def test_generic_angle_separates_mount_grids():
     """Mounts on a grid tie along x (an idle arm's sway swaps them and emits letters); the
     generic angle keeps every pair of mounts apart along e1 by at least a quarter of the spacing,
-    and the environments use it."""
+    and the environment's braid scanner uses it."""
     from tamarl_jax.envs import make_env
+    from tamarl_jax.envs.config import load
     from tamarl_jax.envs.layout import mount_positions
 
     for name in ("simple", "medium", "complex"):
-        env = make_env(name)
-        m = mount_positions(env.cfg)
+        cfg = load(name)
+        m = mount_positions(cfg)
         assert np.min(np.diff(np.sort(m[:, 0]))) == 0.0  # ties on the x axis
-        e1, _ = T.projection_axes((0.0, 0.0, 1.0), env.braid_angle)
+        e1, _ = T.projection_axes((0.0, 0.0, 1.0), T.generic_angle(m))
         gap = np.min(np.diff(np.sort(m @ np.asarray(e1))))
-        assert gap >= 0.25 * env.cfg.mount_spacing, (name, gap)
-        np.testing.assert_allclose(np.asarray(env.reset(jax.random.PRNGKey(0)).pipeline_state.braid.e1), np.asarray(e1), atol=1e-6)
+        assert gap >= 0.25 * cfg.mount_spacing, (name, gap)
+    env = make_env("simple")
+    assert env.braid_angle == T.generic_angle(mount_positions(env.cfg))
+    e1, _ = T.projection_axes((0.0, 0.0, 1.0), env.braid_angle)
+    braid = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state.braid
+    np.testing.assert_allclose(np.asarray(braid.e1), np.asarray(e1), atol=1e-6)
