@@ -245,9 +245,10 @@ def test_batched_auto_reset_matches_the_per_env_one():
     s = s.replace(pipeline_state=ps.replace(tasks=ps.tasks.replace(t=jnp.arange(3, dtype=ps.tasks.t.dtype))))
     a = jnp.zeros((3, env.n_arms, env.action_size))
     so, si = s, s
+    step_o, step_i = jax.jit(outer.step), jax.jit(inner.step)
     dones = []
     for _ in range(4):
-        so, si = jax.jit(outer.step)(so, a), jax.jit(inner.step)(si, a)
+        so, si = step_o(so, a), step_i(si, a)
         dones.append(np.asarray(so.done))
         for x, y in zip(jax.tree.leaves((so.pipeline_state, so.obs, so.info)), jax.tree.leaves((si.pipeline_state, si.obs, si.info))):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
