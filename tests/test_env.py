@@ -89,7 +89,7 @@ def test_reward_terms_have_documented_signs(scripted_runs):
     m = {k: np.asarray(v) for k, v in rec["metrics"].items()}
     assert np.all((m["r_precision"] >= 0) & (m["r_precision"] <= 1))
     assert np.all(m["r_safety"] <= 0) and np.all(m["r_balance"] <= 0)
-    for k in ("r_collab", "r_topo_local", "r_task", "r_throughput", "r_topo"):
+    for k in ("r_collab", "r_process_bonus", "r_topo_local", "r_task", "r_throughput", "r_topo"):
         assert np.all(m[k] >= 0), k
     assert m["r_task"].sum() > 0 and m["r_precision"].max() > 0.5
     np.testing.assert_allclose(np.asarray(rec["reward"]), np.asarray(rec["arm"]).mean(-1), rtol=1e-5, atol=1e-6)
@@ -111,7 +111,9 @@ def test_topological_penalty_dead_zone_and_process_bonus():
               n_task_done=jnp.int32(0), work_total=jnp.int32(0), tp=jnp.float32(0.0), idle=jnp.zeros((n,), bool))
     t = R.compute(w, finished_arm=jnp.array([False, False, True]), lk=lk, pairs=pairs, **kw)
     np.testing.assert_allclose(np.asarray(t.topo_local), [0.0, 0.15 + 5.0, 0.15 + 5.0], rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(t.local), [0.0, 0.0, w.process_bonus], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(t.local), 0.0)
+    np.testing.assert_array_equal(np.asarray(t.process_bonus), [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(np.asarray(t.arm_eval), [0.0, -0.5 * 5.15, w.process_bonus - 0.5 * 5.15], rtol=1e-6)
     calm = R.compute(w, finished_arm=jnp.zeros((n,), bool), lk=0.6 * lk, pairs=jnp.zeros((n, n), bool), **kw)
     np.testing.assert_array_equal(np.asarray(calm.topo_local), 0.0)  # |Lk| <= 0.24 everywhere
 

@@ -96,7 +96,7 @@ def step_metrics(env, s, pm, terms) -> dict:
         "scheduler_return": st.scheduler_return,
         "obstacles_dropped": s.layout.n_dropped.astype(f),
     }
-    names = ("local", "precision", "safety", "collab", "topo_local", "task", "throughput", "topo", "balance")
+    names = ("local", "process_bonus", "precision", "safety", "collab", "topo_local", "task", "throughput", "topo", "balance")
     for k in names:
         out[f"r_{k}"] = jnp.zeros((), f) if terms is None else jnp.mean(getattr(terms, k))
     out["min_arm_gap"] = jnp.zeros((), f) if pm is None else pm.min_arm_gap.astype(f)

@@ -3,12 +3,13 @@
 Arm j, per control step (weights from ``RewardConfig``; d_j is the tip-target distance in m,
 tol the target tolerance, L the arm length):
 
-  R_arm = w_local R_local + w_precision R_precision + w_safety R_safety + w_collab R_collab
-          - w_topo_local Phi_local
+  R_arm = w_local R_local + w_process_bonus R_bonus + w_precision R_precision
+          + w_safety R_safety + w_collab R_collab - w_topo_local Phi_local
 
   R_local      = (d_j(t-1) - d_j(t)) / tol for an assigned arm (approach progress), plus 1 for
-                 each schedule step of process work the arm completes, plus
-                 w_process_bonus / w_local when the arm completes its process;   (>= 0 when approaching)
+                 each schedule step of process work the arm completes;           (>= 0 when approaching)
+  R_bonus      = 1 when the arm completes its process this step (part of the local progress
+                 term of eq. 26, weighted separately);                           (in {0, 1})
   R_precision  = exp(-(d_j / tol)^2) for an assigned arm, 0 otherwise;            (in [0, 1])
   R_safety     = -(fraction of the arm's nodes violating C1 clearance or the workspace
                  + fraction whose speed exceeds v_max);                           (<= 0)
@@ -43,6 +44,7 @@ class RewardTerms:
     rewards, ``arm_eval`` / ``scheduler_eval`` the full ones."""
 
     local: jax.Array
+    process_bonus: jax.Array
     precision: jax.Array
     safety: jax.Array
     collab: jax.Array
@@ -62,14 +64,13 @@ def compute(w, *, topology_reward: bool, a3: float, lk_safe: float, tol: float, 
             idle) -> RewardTerms:
     """All reward terms of one control step; see the module docstring for each definition."""
     f = jnp.float32
-    bonus = w.process_bonus / w.local if w.local > 0 else 0.0
-    local = (jnp.where(assigned, (d_prev - d_now) / tol, 0.0) + work_done_arm.astype(f)
-             + bonus * finished_arm.astype(f))
+    local = jnp.where(assigned, (d_prev - d_now) / tol, 0.0) + work_done_arm.astype(f)
+    bonus = finished_arm.astype(f)
     precision = jnp.where(assigned, jnp.exp(-((d_now / tol) ** 2)), 0.0)
     safety = -unsafe_frac
     collab = jnp.full((n_arms,), n_proc_done / n_arms, f)
     topo_local = jnp.maximum(jnp.max(jnp.abs(lk), axis=-1) - lk_safe, 0.0) + a3 * jnp.any(pairs, axis=-1).astype(f)
-    base = w.local * local + w.precision * precision + w.safety * safety + w.collab * collab
+    base = w.local * local + w.process_bonus * bonus + w.precision * precision + w.safety * safety + w.collab * collab
     arm_eval = base - w.topo_local * topo_local
     task = (n_proc_done + n_task_done).astype(f)
     throughput = work_total.astype(f) / n_arms
@@ -77,7 +78,7 @@ def compute(w, *, topology_reward: bool, a3: float, lk_safe: float, tol: float, 
     sbase = w.task * task + w.throughput * throughput + w.balance * balance
     sched_eval = sbase - w.topo * tp
     return RewardTerms(
-        local=local, precision=precision, safety=safety, collab=collab, topo_local=topo_local,
+        local=local, process_bonus=bonus, precision=precision, safety=safety, collab=collab, topo_local=topo_local,
         task=task, throughput=throughput, topo=tp, balance=balance,
         arm=arm_eval if topology_reward else base, arm_eval=arm_eval,
         scheduler=sched_eval if topology_reward else sbase, scheduler_eval=sched_eval,

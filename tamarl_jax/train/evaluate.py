@@ -12,7 +12,7 @@ EVAL_KEYS = ("completion_rate", "episode_entangled", "episode_entangle_events", 
              "episode_return_eval", "c1_violations", "c2_limited", "c3_violations", "nan")
 
 # Terms of the full arm reward (eq. 26) and their sign in it; see envs/rewards.py.
-ARM_TERMS = (("local", 1.0), ("precision", 1.0), ("safety", 1.0), ("collab", 1.0), ("topo_local", -1.0))
+ARM_TERMS = (("local", 1.0), ("process_bonus", 1.0), ("precision", 1.0), ("safety", 1.0), ("collab", 1.0), ("topo_local", -1.0))
 
 
 def term_weights(env) -> dict:
