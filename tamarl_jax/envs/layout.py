@@ -4,7 +4,9 @@ Mounts sit on a regular grid (spacing ``mount_spacing`` m) on the top face z = 0
 workspace box, arms hanging down. Each target is a static equilibrium tip position of a randomly
 chosen arm (an entry of the reach table, envs/reach.py, turned to a random azimuth about the
 mount) moved by a uniform jitter of at most ``target_jitter`` m per axis, so every target is
-reachable by construction (the scripted-controller test checks it in the full dynamics). Obstacles are placed by vectorised rejection
+reachable by construction. A fraction ``target_cross`` of them is turned towards a neighbour's
+mount instead of a uniform azimuth and drawn from the table entries that reach past that mount
+(work points beside or behind another arm) (the scripted-controller test checks it in the full dynamics). Obstacles are placed by vectorised rejection
 sampling: each takes the first of ``_CANDIDATES`` uniform candidates in the box that keeps its
 clearance from every straight hanging arm, every target and every obstacle placed before it. An
 obstacle with no valid candidate is left inactive and counted in ``n_dropped``, never silently.
@@ -70,6 +72,30 @@ def n_obstacle_slots(cfg) -> int:
     return max(cfg.obstacles.count, cfg.obs_obstacles, 1)
 
 
+def neighbours(cfg: EnvConfig) -> np.ndarray:
+    """(N, N) bool: mounts within 1.5 ``mount_spacing`` of each other (diagonal False)."""
+    m = mount_positions(cfg)
+    d = np.linalg.norm(m[:, None] - m[None], axis=-1)
+    return (d <= 1.5 * cfg.mount_spacing) & ~np.eye(cfg.n_arms, dtype=bool)
+
+
+def _cross_targets(cfg, key, mounts, which, ang, entry, table):
+    """Azimuths and table entries with a fraction ``target_cross`` of the targets turned towards a
+    random neighbour of their arm (+- ``target_cross_spread`` rad) and reaching past its mount."""
+    adj = jnp.asarray(neighbours(cfg))
+    k = which.shape[0]
+    ka, kb, kc, kd = jax.random.split(key, 4)
+    nb = jax.random.categorical(ka, jnp.where(adj[which], 0.0, -jnp.inf))
+    u = mounts[nb] - mounts[which]
+    cross_ang = jnp.arctan2(u[:, 1], u[:, 0]) + jax.random.uniform(
+        kb, (k,), minval=-cfg.target_cross_spread, maxval=cfg.target_cross_spread)
+    far = table.radial >= cfg.mount_spacing
+    far = jnp.where(jnp.any(far), far, jnp.ones_like(far))
+    cross_entry = jax.random.choice(kc, table.radial.shape[0], (k,), p=far / jnp.sum(far))
+    cross = (jax.random.uniform(kd, (k,)) < cfg.target_cross) & jnp.any(adj[which], axis=-1)
+    return jnp.where(cross, cross_ang, ang), jnp.where(cross, cross_entry, entry)
+
+
 def sample_layout(cfg: EnvConfig, key: jax.Array, table: ReachTable, arm_radius: float, arm_length: float,
                   arm_length_max: float) -> Layout:
     """Random layout for one episode (jit / vmap over ``key``)."""
@@ -81,6 +107,8 @@ def sample_layout(cfg: EnvConfig, key: jax.Array, table: ReachTable, arm_radius:
     which = jax.random.choice(kk[0], n, (k,), replace=k > n)
     ang = jax.random.uniform(kk[1], (k,), minval=0.0, maxval=2 * jnp.pi)
     entry = jax.random.randint(kk[2], (k,), 0, table.radial.shape[0])
+    if cfg.target_cross > 0:
+        ang, entry = _cross_targets(cfg, jax.random.fold_in(k_t, 1), mounts, which, ang, entry, table)
     rad, depth = table.radial[entry], table.depth[entry]
     jitter = jax.random.uniform(kk[3], (k, 3), minval=-cfg.target_jitter, maxval=cfg.target_jitter)
     targets = mounts[which] + jnp.stack([rad * jnp.cos(ang), rad * jnp.sin(ang), -depth], -1) + jitter
