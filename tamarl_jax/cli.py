@@ -9,6 +9,7 @@ import os
 import sys
 
 ALGOS = ("mappo", "ta_mappo")
+BASELINES = ("reach", "no_cross")  # envs.scripted.BASELINES, repeated so that parsing does not import JAX
 
 
 def _positive(name):
@@ -36,10 +37,15 @@ def parser() -> argparse.ArgumentParser:
                    help="wall-clock budget of this invocation (sets run.max_wall_s): no chunk starts after it")
     t.add_argument("--out", default="runs/train", help="output directory (default runs/train)")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
-    e = sub.add_parser("eval", help="evaluate the latest checkpoint of a run on the fixed evaluation layouts")
-    e.add_argument("--checkpoint", required=True, help="run directory (or its checkpoints/ folder)")
-    e.add_argument("--episodes", type=_positive("--episodes"), help="evaluation layouts (default: the run's)")
-    e.add_argument("--seed", type=int, help="evaluation layout seed (default: the run's)")
+    e = sub.add_parser("eval", help="evaluate the latest checkpoint of a run, or a scripted baseline, on the fixed evaluation layouts")
+    who = e.add_mutually_exclusive_group(required=True)
+    who.add_argument("--checkpoint", help="run directory (or its checkpoints/ folder)")
+    who.add_argument("--policy", choices=BASELINES,
+                     help="scripted baseline: reach (topology-blind reach controller, nearest-arm scheduler) or "
+                          "no_cross (the same controller, a scheduler that never sends an arm across another)")
+    e.add_argument("--scenario", default="simple", help="scenario of --policy (name or YAML path, default simple)")
+    e.add_argument("--episodes", type=_positive("--episodes"), help="evaluation layouts (default: the run's; 32 for --policy)")
+    e.add_argument("--seed", type=int, help="evaluation layout seed (default: the run's; 12345 for --policy)")
     e.add_argument("--out", help="write the evaluation JSON here")
     c = sub.add_parser("compare", help="plot training return and evaluation completion of finished runs side by side")
     c.add_argument("runs", nargs="+", help="run directories written by tamarl train")
@@ -77,9 +83,13 @@ def main(argv: list[str] | None = None) -> int:
                       f"entanglement {v['entanglement_rate']:.1f}%")
             print(f"wrote {args.out}")
         else:
-            from tamarl_jax.train.runner import evaluate_checkpoint
+            from tamarl_jax.train.runner import evaluate_checkpoint, evaluate_baseline
 
-            res = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, log=lambda s: print(s, flush=True))
+            if args.policy:
+                res = evaluate_baseline(args.policy, args.scenario, args.episodes or 32,
+                                        12345 if args.seed is None else args.seed, log=lambda s: print(s, flush=True))
+            else:
+                res = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, log=lambda s: print(s, flush=True))
             if args.out:
                 os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
                 with open(args.out, "w") as f:

@@ -126,8 +126,9 @@ class ArmsEnv(Env):
         rod = P.init_state(self.p, P.hanging_bases(layout.mounts))
         tasks = T.init_state(self.spec, self.n_arms)
         tips = rod.x[:, -1]
-        tasks, _ = T.apply_schedule(tasks, self.spec, self.greedy(tasks, layout, tips, None))
         braid = topo.braid_init(tips, capacity=self.cfg.topology.braid_capacity, angle=self.braid_angle)
+        n_conc = self._n_concurrent(braid)
+        tasks, _ = T.apply_schedule(tasks, self.spec, self.greedy(tasks, layout, tips, n_conc), n_concurrent=n_conc)
         feats = topo.topo_features(rod.x, braid.length, self.topo_cfg)
         s = EnvState(rod=rod, layout=layout, tasks=tasks, braid=braid, topo=feats,
                      held=jnp.ones((self.n_arms,), bool), dist=self._dist(tasks, layout, tips),
@@ -147,11 +148,20 @@ class ArmsEnv(Env):
     def greedy(self, tasks: T.TaskState, layout: Layout, tips: jax.Array, n_concurrent) -> jax.Array:
         """Greedy scheduler action (K,): each ready process goes to the nearest free arm (by tip
         distance) among the arms that can reach its target, i.e. whose reach table has a tip
-        within ``target_tolerance`` of it."""
+        within ``target_tolerance`` of it. With ``schedule.rule`` "no_cross" an arm whose path
+        would cross another arm's footprint (``crossing_paths``) is not eligible either."""
         err = reach_error(self.reach, layout.mounts, layout.targets)
         tip_d = jnp.linalg.norm(layout.targets[:, None] - tips[None], axis=-1)
-        cost = jnp.where(err <= self.cfg.target_tolerance, tip_d, jnp.inf)
+        ok = err <= self.cfg.target_tolerance
+        if self.cfg.schedule.rule == "no_cross":
+            ok &= ~crossing_paths(tasks, layout, tips, self.cfg.schedule.clearance)
+        cost = jnp.where(ok, tip_d, jnp.inf)
         return T.greedy_schedule(tasks, self.spec, tips, layout.targets, n_concurrent=n_concurrent, cost=cost)
+
+    def _n_concurrent(self, braid):
+        """Eq. 27's cap on busy arms from |Br| when ``concurrency`` is on (with topology.aware), else None."""
+        c = self.cfg
+        return topo.n_concurrent(braid.length, self.topo_cfg) if c.topology.aware and c.concurrency else None
 
     def scheduler_mask(self, s: EnvState) -> jax.Array:
         """(K, N + 1) legal scheduler choices (C4 / C5); column 0 (wait) is always legal."""
@@ -185,7 +195,7 @@ class ArmsEnv(Env):
         worked_arm = boundary & at_target & ready[jnp.maximum(s.tasks.assignment, 0)]
         adv_tasks, adv = T.advance(s.tasks, self.spec, at_target)
         tasks = jax.tree.map(lambda a, b: jnp.where(boundary, a, b), adv_tasks, s.tasks)
-        n_conc = topo.n_concurrent(braid.length, self.topo_cfg) if cfg.topology.aware and cfg.concurrency else None
+        n_conc = self._n_concurrent(braid)
         if sched is None:
             sched_act = self.greedy(tasks, s.layout, tips, n_conc)
         else:
@@ -227,6 +237,35 @@ class ArmsEnv(Env):
         out = jnp.any((rod.x < ws.lo) | (rod.x > ws.hi), axis=-1)
         fast = jnp.linalg.norm(rod.v, axis=-1) > self.p.v_max * (1 + 1e-4)
         return jnp.mean((clash | out).astype(jnp.float32), -1) + jnp.mean(fast.astype(jnp.float32), -1)
+
+
+def _segment_gap_2d(p0, p1, q0, q1):
+    """Distance [m] between 2-D segments p0-p1 and q0-q1 (broadcasting over leading axes)."""
+
+    def point_seg(x, a, b):
+        ab = b - a
+        t = jnp.clip(jnp.sum((x - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab, -1), 1e-12), 0.0, 1.0)
+        return jnp.linalg.norm(x - (a + t[..., None] * ab), axis=-1)
+
+    def orient(a, b, c):
+        return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+
+    cross = (orient(p0, p1, q0) * orient(p0, p1, q1) < 0) & (orient(q0, q1, p0) * orient(q0, q1, p1) < 0)
+    d = jnp.minimum(jnp.minimum(point_seg(p0, q0, q1), point_seg(p1, q0, q1)),
+                    jnp.minimum(point_seg(q0, p0, p1), point_seg(q1, p0, p1)))
+    return jnp.where(cross, 0.0, d)
+
+
+def crossing_paths(tasks: T.TaskState, layout: Layout, tips: jax.Array, clearance: float) -> jax.Array:
+    """(K, N) bool: sending arm i to target k would cross another arm, seen from above: the
+    segment from mount i to target k passes within ``clearance`` m of the footprint of some arm
+    j != i (busy: mount j to its target; idle: mount j to its tip)."""
+    m, tg = layout.mounts[:, :2], layout.targets[:, :2]
+    busy = tasks.assignment >= 0
+    foot_end = jnp.where(busy[:, None], tg[jnp.maximum(tasks.assignment, 0)], tips[:, :2])
+    gap = _segment_gap_2d(m[None, :, None], tg[:, None, None], m[None, None, :], foot_end[None, None, :])
+    n = m.shape[0]
+    return jnp.any((gap < clearance) & ~jnp.eye(n, dtype=bool)[None], axis=-1)
 
 
 @functools.lru_cache(maxsize=None)

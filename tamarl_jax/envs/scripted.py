@@ -48,3 +48,21 @@ def wrap_policy(env, period_steps: int = 80, bend: float = 0.75, swing: bool = F
         return jnp.zeros((env.n_arms, p.action_size), a0.dtype).at[0].set(a0).at[1].set(a1)
 
     return act
+
+
+BASELINES = ("reach", "no_cross")
+
+
+def make_baseline(name: str, scenario: str = "simple", **overrides):
+    """(env, policy) of a scripted baseline on ``scenario`` (a config name or path, with
+    ``make_env`` overrides): "reach" is the topology-blind ``reach_policy`` with the nearest-arm
+    greedy scheduler; "no_cross" is the same controller with the topology-aware scheduler rule
+    ``schedule.rule: no_cross`` (a process waits rather than send an arm across another)."""
+    from tamarl_jax.envs.arms_env import make_env
+
+    if name not in BASELINES:
+        raise ValueError(f"policy must be one of {list(BASELINES)}, got {name!r}")
+    if name == "no_cross":
+        overrides["schedule"] = {**overrides.get("schedule", {}), "rule": "no_cross"}
+    env = make_env(scenario, **overrides)
+    return env, reach_policy(env)

@@ -21,6 +21,31 @@ def term_weights(env) -> dict:
     return {k: sign * float(getattr(w, k)) for k, sign in ARM_TERMS}
 
 
+def _episode_fn(env, act, layouts, keys):
+    """episode(params, layout, key) -> (final metrics, stacked pipeline states) with actions
+    ``act(params, brax_state)``; see ``make_evaluator``."""
+    weights = term_weights(env)
+
+    def episode(params, layout, key):
+        s = env.reset_to(layout, key)
+        final = {k: s.metrics[k] for k in EVAL_KEYS}
+        final.update({f"reward_{k}": jnp.zeros((), jnp.float32) for k in weights})
+
+        def step(carry, _):
+            s, final, seen = carry
+            s2 = env.step(s, act(params, s))
+            first = (s2.done > 0) & ~seen
+            new = {k: jnp.where(first, s2.metrics[k], final[k]) for k in EVAL_KEYS}
+            new.update({f"reward_{k}": final[f"reward_{k}"] + jnp.where(seen, 0.0, w * s2.metrics[f"r_{k}"])
+                        for k, w in weights.items()})
+            return (s2, new, seen | (s2.done > 0)), s2.pipeline_state
+
+        (_, final, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool)), None, env.max_episode_steps)
+        return final, traj
+
+    return episode
+
+
 def make_evaluator(trainer, n_episodes: int, seed: int):
     """jitted f(params batched over seeds) -> (metrics {key: (S, n_episodes)}, stacked
     pipeline states (T, ...) of seed 0 on layout 0). Each episode runs the mean action
@@ -31,24 +56,7 @@ def make_evaluator(trainer, n_episodes: int, seed: int):
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    weights = term_weights(env)
-
-    def episode(params, layout, key):
-        s = env.reset_to(layout, key)
-        final = {k: s.metrics[k] for k in EVAL_KEYS}
-        final.update({f"reward_{k}": jnp.zeros((), jnp.float32) for k in weights})
-
-        def step(carry, _):
-            s, final, seen = carry
-            s2 = env.step(s, trainer.act(params, s.obs))
-            first = (s2.done > 0) & ~seen
-            new = {k: jnp.where(first, s2.metrics[k], final[k]) for k in EVAL_KEYS}
-            new.update({f"reward_{k}": final[f"reward_{k}"] + jnp.where(seen, 0.0, w * s2.metrics[f"r_{k}"])
-                        for k, w in weights.items()})
-            return (s2, new, seen | (s2.done > 0)), s2.pipeline_state
-
-        (_, final, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool)), None, env.max_episode_steps)
-        return final, traj
+    episode = _episode_fn(env, lambda params, s: trainer.act(params, s.obs), layouts, keys)
 
     def evaluate(params_b):
         per_seed = jax.vmap(lambda p: jax.vmap(lambda l, k: episode(p, l, k)[0])(layouts, keys))(params_b)
@@ -57,6 +65,16 @@ def make_evaluator(trainer, n_episodes: int, seed: int):
         return per_seed, episode(p0, l0, keys[0])[1]
 
     return jax.jit(evaluate)
+
+
+def evaluate_scripted(env, policy, n_episodes: int, seed: int) -> dict:
+    """Metrics {key: (1, n_episodes)} of a scripted ``policy`` (EnvState -> actions) on the same
+    evaluation layouts and keys as ``make_evaluator``: the row for ``summarize``."""
+    layouts = eval_layouts(env, n_episodes, seed)
+    keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
+    episode = _episode_fn(env, lambda _, s: policy(s.pipeline_state), layouts, keys)
+    run = jax.jit(lambda: jax.vmap(lambda l, k: episode(None, l, k)[0])(layouts, keys))
+    return jax.tree.map(lambda x: x[None], jax.device_get(run()))
 
 
 def summarize(per_seed: dict) -> dict:

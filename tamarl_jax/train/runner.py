@@ -17,7 +17,7 @@ from tamarl_jax.algos.mappo import MAPPOConfig, Trainer, make_train
 from tamarl_jax.train import checkpoint as ckpt
 from tamarl_jax.train import plots
 from tamarl_jax.train.config import RunConfig, TrainConfigError, from_dict, to_dict
-from tamarl_jax.train.evaluate import make_evaluator, summarize, unstack
+from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, summarize, unstack
 
 LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return_eval", "completion_rate",
             "episode_entangled", "idle_rate", "step_reward", "loss", "pg_loss", "value_loss", "entropy", "approx_kl",
@@ -182,6 +182,21 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     plots.write_json(os.path.join(out, "results.json"), results)
     log(f"wrote {', '.join(files)} to {out}")
     return results
+
+
+def evaluate_baseline(policy: str, scenario: str, episodes: int, seed: int,
+                      log: Callable[[str], None] = print) -> dict:
+    """Evaluate a scripted baseline (``envs.scripted.BASELINES``) on ``episodes`` evaluation
+    layouts of ``scenario`` (seed ``seed``); the same metrics as a checkpoint evaluation."""
+    from tamarl_jax.envs.scripted import make_baseline
+
+    env, pol = make_baseline(policy, scenario)
+    log(f"evaluating {policy} on {scenario}: {episodes} layouts (seed {seed}), compiling ...")
+    summ = summarize(evaluate_scripted(env, pol, episodes, seed))
+    log(f"{policy} on {scenario}:")
+    for k, v in summ.items():
+        log(f"  {k:18s} {np.mean(v):10.4f}")
+    return {"policy": policy, "scenario": scenario, "episodes": episodes, "eval_seed": seed, **summ}
 
 
 def evaluate_checkpoint(directory: str, episodes: int | None = None, seed: int | None = None,
