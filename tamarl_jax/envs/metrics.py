@@ -102,3 +102,12 @@ def step_metrics(env, s, pm, terms) -> dict:
     out["min_arm_gap"] = jnp.zeros((), f) if pm is None else pm.min_arm_gap.astype(f)
     out["min_obstacle_gap"] = jnp.zeros((), f) if pm is None else jnp.minimum(pm.min_obstacle_gap, 1e3).astype(f)
     return out
+
+
+def entangle_onsets(entangled, prev: bool = False):
+    """(T,) bool: the steps of a sequence of I_entangled values (T,) that are entanglement events
+    (entangled while the step before was not; ``prev`` is the value before the first step), the
+    definition ``update_stats`` counts step by step."""
+    ent = jnp.asarray(entangled, bool)
+    before = jnp.concatenate([jnp.asarray([prev], bool), ent[:-1]])
+    return ent & ~before
