@@ -36,8 +36,11 @@ def rollout_fn(env, policy, length, record):
 
 
 @pytest.fixture(scope="module")
-def scripted_runs(simple):
-    """Reach-policy episodes on 3 simple layouts, recording what the checks below need."""
+def scripted_runs():
+    """Reach-policy episodes on 3 simple layouts spread out as the scenario was before its
+    entanglement pressure (mounts 20 cm apart, kappa_max 8 1/m, no neighbour-sector targets),
+    where the blind controller does not hook its neighbours, recording what the checks below need."""
+    simple = make_env("simple", target_cross=0.0, mount_spacing=0.2, physics={"kappa_max": 8.0})
     pol = reach_policy(simple)
 
     def record(s, s2):
@@ -145,7 +148,8 @@ def test_same_seed_same_rollout_and_vmapped_envs_independent(simple):
         s = step(s, jnp.stack([act0, act1]))
         s_other = step(s_other, jnp.stack([act0, jnp.zeros_like(act1)]))
         # float32 rounding of batched vs unbatched kernels, carried through the implicit solve
-        np.testing.assert_allclose(np.asarray(s.obs[0]), np.asarray(obs0[t]), rtol=1e-4, atol=1e-5)
+        # and the contact iterations (largest measured difference 1.3e-5 over 12 steps)
+        np.testing.assert_allclose(np.asarray(s.obs[0]), np.asarray(obs0[t]), rtol=1e-4, atol=3e-5)
         np.testing.assert_array_equal(np.asarray(s.obs[0]), np.asarray(s_other.obs[0]))
     assert np.all(np.isfinite(np.asarray(s.obs)))
 
@@ -304,3 +308,60 @@ def test_config_errors_name_the_field(overrides, message):
 def test_unknown_scenario_lists_known_ones():
     with pytest.raises(ConfigError, match="known scenarios: .*complex.*medium.*simple"):
         make_env("tiny")
+
+
+def test_cross_targets_lie_beside_or_behind_a_neighbour():
+    """With target_cross = 1 every target is a reach-table tip of some arm i (up to the jitter),
+    turned towards an adjacent mount j within target_cross_spread, and reaching at least
+    mount_spacing from mount i, i.e. beside or past mount j."""
+    env = make_env("simple", target_cross=1.0)
+    cfg = env.cfg
+    lay = eval_layouts(env, 8, seed=5)
+    m = np.asarray(lay.mounts[0])
+    from tamarl_jax.envs.layout import neighbours
+
+    adj = neighbours(cfg)
+    tab_r, tab_d = np.asarray(env.reach.radial), np.asarray(env.reach.depth)
+    jit = np.sqrt(3) * cfg.target_jitter
+    for tg in np.asarray(lay.targets).reshape(-1, 3):
+        ok = False
+        for i in range(cfg.n_arms):
+            rel = tg - m[i]
+            r = np.hypot(rel[0], rel[1])
+            on_table = np.min(np.hypot(tab_r - r, tab_d + rel[2])) <= jit + 1e-6
+            for j in np.nonzero(adj[i])[0]:
+                u = m[j] - m[i]
+                dang = np.angle(np.exp(1j * (np.arctan2(rel[1], rel[0]) - np.arctan2(u[1], u[0]))))
+                ok |= on_table and r >= cfg.mount_spacing - jit and abs(dang) <= cfg.target_cross_spread + jit / r
+        assert ok, tg
+
+
+def test_no_cross_rule_keeps_arms_from_crossing_a_busy_arm():
+    """Arm 1 is busy at a target to its right; a new target past arm 1's path is nearest to arm
+    0's tip, but sending arm 0 there crosses arm 1: the nearest rule sends arm 0, no_cross sends
+    arm 2 (whose path is clear), and waits when only crossing arms are free."""
+    from tamarl_jax.envs.arms_env import _segment_gap_2d
+
+    near = make_env("simple", n_arms=3, n_targets=2, obstacles={"count": 0})
+    rule = make_env("simple", n_arms=3, n_targets=2, obstacles={"count": 0}, schedule={"rule": "no_cross"})
+    lay = near.sample_layout(jax.random.PRNGKey(0))
+    mounts = jnp.array([[0.0, 0.0, 0.0], [0.15, 0.0, 0.0], [0.15, 0.3, 0.0]])
+    targets = jnp.array([[0.25, 0.0, -0.4], [0.2, 0.06, -0.4]])
+    lay = lay.replace(mounts=mounts, targets=targets)
+    tasks = T.init_state(near.spec, 3).replace(assignment=jnp.array([-1, 0, -1]))
+    tips = jnp.array([[0.12, 0.0, -0.4], [0.25, 0.0, -0.4], [0.15, 0.3, -0.4]])
+    for env in (near, rule):  # both arms 0 and 2 can reach target 1 from the table
+        env._reach = env.reach.replace(radial=jnp.linspace(0.01, 0.3, 25), depth=jnp.full((25,), 0.4))
+    assert int(near.greedy(tasks, lay, tips, None)[1]) == 1  # arm 0
+    assert int(rule.greedy(tasks, lay, tips, None)[1]) == 3  # arm 2
+    blocked = tasks.replace(assignment=jnp.array([-1, 0, 1]))
+    assert int(rule.greedy(blocked, lay, tips, None)[1]) == 0  # only arm 0 free: wait
+    # the 2-D segment gap against dense sampling
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        p0, p1, q0, q1 = rng.uniform(-1, 1, (4, 2))
+        s = np.linspace(0, 1, 401)[:, None]
+        a, b = p0 + s * (p1 - p0), q0 + s * (q1 - q0)
+        brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=-1))
+        got = float(_segment_gap_2d(*(jnp.asarray(v) for v in (p0, p1, q0, q1))))
+        assert abs(got - brute) < 5e-3 or (brute < 5e-3 and got == 0.0)

@@ -17,6 +17,9 @@ import yaml
 CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "configs")
 
 
+SCHEDULER_RULES = ("nearest", "no_cross")
+
+
 class ConfigError(ValueError):
     """A config field is missing, unknown, of the wrong type or out of range."""
 
@@ -48,11 +51,17 @@ class ObstacleConfig:
 @dataclasses.dataclass(frozen=True)
 class ScheduleConfig:
     """Time scales: ``control_steps`` control steps per schedule time step, ``time_window``
-    schedule steps per episode, ``latency`` schedule steps between consecutive processes."""
+    schedule steps per episode, ``latency`` schedule steps between consecutive processes.
+    ``rule``: the built-in scheduler, "nearest" (the nearest free arm that can reach the target)
+    or "no_cross" (the same, but a process waits rather than go to an arm whose straight path
+    from its mount to the target, seen from above, passes within ``clearance`` m of another arm's
+    footprint: a busy arm's mount-to-target segment, an idle arm's mount-to-tip segment)."""
 
     control_steps: int = 4
     time_window: int = 80
     latency: int = 1
+    rule: str = "nearest"
+    clearance: float = 0.06
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,12 +85,16 @@ class TopologyConfig:
     """Topology in the loop: risk-score parameters (topology.TopoConfig), braid buffer capacity,
     and whether the observation carries S_topo (``aware``) and the reward the topological
     penalties (``reward``). ``lk_safe``: the dead zone of the arms' topological penalty, |Lk|
-    below it is not charged (bent neighbours that reach past each other stay near 0.1-0.2)."""
+    below it is not charged (bent neighbours that reach past each other stay near 0.1-0.2).
+    ``c1`` = 20 letters and ``tp_warning`` = 0.6 are calibrated on the scripted baselines
+    (``envs/calibrate.py``, docs/environment.md): the no_cross controller's event-free episodes
+    are SAFE on >= 95% of steps and WARNING precedes >= 85% of the blind controller's events by
+    >= 0.5 s, on the simple and the complex scenario."""
 
-    c1: float = 10.0
+    c1: float = 20.0
     lk_safe: float = 0.25
     lk_entangled: float = 0.5
-    tp_warning: float = 0.3
+    tp_warning: float = 0.6
     braid_capacity: int = 64
     aware: bool = True
     reward: bool = True
@@ -92,7 +105,11 @@ class EnvConfig:
     """One scenario. Arms hang from mounts on the top face (z = 0) of the workspace box; targets
     are points the arms' tips must hold within ``target_tolerance`` m while a process runs; each
     is a static equilibrium tip position of its arm (envs/layout.py) moved by up to
-    ``target_jitter`` m.
+    ``target_jitter`` m. A fraction ``target_cross`` of the targets is put in a neighbour's sector:
+    the arm's tip is turned towards an adjacent mount (within 1.5 ``mount_spacing``), give or take
+    ``target_cross_spread`` rad, and taken from the reach-table entries that reach past that
+    mount, so the work point lies beside or behind the neighbour (components reached between
+    other arms, as in an engine compartment).
     ``concurrency`` caps the number of busy arms by eq. 27 (with ``topology.aware``).
     ``obs_time_left``: the global state carries the time left of the window (else that entry is 0:
     a learner that bootstraps at the window end must not see it).
@@ -104,6 +121,8 @@ class EnvConfig:
     mount_spacing: float = 0.2
     target_tolerance: float = 0.05
     target_jitter: float = 0.01
+    target_cross: float = 0.0
+    target_cross_spread: float = 0.4
     obs_nodes: int = 5
     obs_obstacles: int = 2
     obs_time_left: bool = True
@@ -142,6 +161,10 @@ def _section(name: str, data: dict, cls):
             if not isinstance(v, bool):
                 _fail(path, "true or false", v)
             out[f.name] = v
+        elif isinstance(default, str):
+            if not isinstance(v, str):
+                _fail(path, "a string", v)
+            out[f.name] = v
         elif isinstance(default, int):
             out[f.name] = _num(path, v, 0, 10**6, integer=True)
         else:
@@ -158,6 +181,8 @@ def validate(cfg: EnvConfig) -> EnvConfig:
     _num("mount_spacing", cfg.mount_spacing, 0.0, 10.0, lo_open=True)
     _num("target_tolerance", cfg.target_tolerance, 0.0, 1.0, lo_open=True)
     _num("target_jitter", cfg.target_jitter, 0.0, 1.0)
+    _num("target_cross", cfg.target_cross, 0.0, 1.0)
+    _num("target_cross_spread", cfg.target_cross_spread, 0.0, math.pi)
     _num("obs_nodes", cfg.obs_nodes, 2, 1024, integer=True)
     _num("obs_obstacles", cfg.obs_obstacles, 0, 64, integer=True)
     o = cfg.obstacles
@@ -170,6 +195,9 @@ def validate(cfg: EnvConfig) -> EnvConfig:
     _num("schedule.control_steps", s.control_steps, 1, 10**4, integer=True)
     _num("schedule.time_window", s.time_window, 1, 10**5, integer=True)
     _num("schedule.latency", s.latency, 0, 10**4, integer=True)
+    if s.rule not in SCHEDULER_RULES:
+        _fail("schedule.rule", f"one of {list(SCHEDULER_RULES)}", s.rule)
+    _num("schedule.clearance", s.clearance, 0.0, 10.0)
     t = cfg.topology
     _num("topology.c1", t.c1, 0.0, 1e6, lo_open=True)
     _num("topology.lk_entangled", t.lk_entangled, 0.0, 10.0, lo_open=True)
