@@ -70,7 +70,7 @@ def test_features_on_constructed_arms():
     "kwargs, field",
     [({"c1": 0.0}, "c1"), ({"a3": -1.0}, "a3"), ({"lk_entangled": 0.0}, "lk_entangled"),
      ({"gammas": (0.99, 1.5, 0.9)}, "gammas"), ({"n_max": 0}, "n_max"), ({"br_entangled": 0}, "br_entangled"),
-     ({"tp_warning": -1.0}, "tp_warning"), ({"alpha": -0.1}, "alpha")],
+     ({"tp_warning": -1.0}, "tp_warning"), ({"alpha": -0.1}, "alpha"), ({"lk_release": 0.6}, "lk_release")],
 )
 def test_config_errors_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=rf"TopoConfig\.{field} must be"):

@@ -34,16 +34,18 @@ def topo_features(
     cfg: TopoConfig = TopoConfig(),
     *,
     method: str = "exact",
+    prev_pairs=None,
 ) -> TopoFeatures:
-    """Lk matrix, writhes, TP, status and entanglement of arms (N, M, 3) given |Br|."""
+    """Lk matrix, writhes, TP, status and entanglement of arms (N, M, 3) given |Br|;
+    ``prev_pairs`` (N, N), the previous step's entangled pairs, applies ``cfg.lk_release``."""
     lk, wr = linking_and_writhe(arms, method=method)
     br = jnp.asarray(braid_length, jnp.int32)
     return TopoFeatures(
         lk=lk,
         wr=wr,
         braid_length=br,
-        tp=topo_risk(lk, br, cfg),
-        status=topo_status(lk, br, cfg),
-        entangled=is_entangled(lk, br, cfg),
-        pairs=entangled_pairs(lk, cfg),
+        tp=topo_risk(lk, br, cfg, prev_pairs),
+        status=topo_status(lk, br, cfg, prev_pairs),
+        entangled=is_entangled(lk, br, cfg, prev_pairs),
+        pairs=entangled_pairs(lk, cfg, prev_pairs),
     )
