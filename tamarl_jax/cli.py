@@ -9,7 +9,7 @@ import os
 import sys
 
 ALGOS = ("mappo", "ta_mappo")
-BASELINES = ("reach", "no_cross")  # envs.scripted.BASELINES, repeated so that parsing does not import JAX
+BASELINES = ("reach", "no_cross", "shape_check")  # envs.scripted.BASELINES, repeated so that parsing does not import JAX
 
 
 def _positive(name):
@@ -41,8 +41,9 @@ def parser() -> argparse.ArgumentParser:
     who = e.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", help="run directory (or its checkpoints/ folder)")
     who.add_argument("--policy", choices=BASELINES,
-                     help="scripted baseline: reach (topology-blind reach controller, nearest-arm scheduler) or "
-                          "no_cross (the same controller, a scheduler that never sends an arm across another)")
+                     help="scripted baseline: reach (topology-blind reach controller, nearest-arm scheduler), "
+                          "no_cross (the same controller, a scheduler that never sends an arm across another) or "
+                          "shape_check (a scheduler that checks the static shape at the target for contact and |Lk|)")
     e.add_argument("--scenario", default="simple", help="scenario of --policy (name or YAML path, default simple)")
     e.add_argument("--episodes", type=_positive("--episodes"), help="evaluation layouts (default: the run's; 32 for --policy)")
     e.add_argument("--seed", type=int, help="evaluation layout seed (default: the run's; 12345 for --policy)")

@@ -30,7 +30,7 @@ from tamarl_jax.envs import tasks as T
 from tamarl_jax.envs.config import EnvConfig, load, rod_params
 from tamarl_jax.envs.layout import Layout, mount_positions, n_obstacle_slots, sample_layout
 from tamarl_jax.envs.metrics import EpisodeStats, step_metrics, update_stats
-from tamarl_jax.envs.reach import ReachTable, reach_error, reach_table
+from tamarl_jax.envs.reach import ReachTable, predicted_shape, reach_error, reach_table
 
 
 @struct.dataclass
@@ -64,8 +64,8 @@ class ArmsEnv(Env):
         self.p = rod_params(cfg)
         self.spec = T.make_task_spec(cfg.n_targets, cfg.schedule.latency)
         t = cfg.topology
-        self.topo_cfg = topo.TopoConfig(c1=t.c1, lk_entangled=t.lk_entangled, tp_warning=t.tp_warning,
-                                        n_max=cfg.n_arms, n_min=1)
+        self.topo_cfg = topo.TopoConfig(c1=t.c1, lk_entangled=t.lk_entangled, lk_release=t.lk_release,
+                                        tp_warning=t.tp_warning, n_max=cfg.n_arms, n_min=1)
         with jax.ensure_compile_time_eval():
             self._reach = reach_table(self.p)
         # braid strands ordered along an in-plane axis on which no two mounts tie
@@ -128,7 +128,7 @@ class ArmsEnv(Env):
         tips = rod.x[:, -1]
         braid = topo.braid_init(tips, capacity=self.cfg.topology.braid_capacity, angle=self.braid_angle)
         n_conc = self._n_concurrent(braid)
-        tasks, _ = T.apply_schedule(tasks, self.spec, self.greedy(tasks, layout, tips, n_conc), n_concurrent=n_conc)
+        tasks, _ = T.apply_schedule(tasks, self.spec, self.greedy(tasks, layout, tips, n_conc, rod.x), n_concurrent=n_conc)
         feats = topo.topo_features(rod.x, braid.length, self.topo_cfg)
         s = EnvState(rod=rod, layout=layout, tasks=tasks, braid=braid, topo=feats,
                      held=jnp.ones((self.n_arms,), bool), dist=self._dist(tasks, layout, tips),
@@ -145,7 +145,7 @@ class ArmsEnv(Env):
         tgt = layout.targets[jnp.maximum(tasks.assignment, 0)]
         return jnp.where(has, jnp.linalg.norm(tips - tgt, axis=-1), 0.0)
 
-    def greedy(self, tasks: T.TaskState, layout: Layout, tips: jax.Array, n_concurrent) -> jax.Array:
+    def greedy(self, tasks: T.TaskState, layout: Layout, tips: jax.Array, n_concurrent, x=None) -> jax.Array:
         """Greedy scheduler action (K,): each ready process goes to the nearest free arm (by tip
         distance) among the arms that can reach its target, i.e. whose reach table has a tip
         within ``target_tolerance`` of it. With ``schedule.rule`` "no_cross" an arm whose path
@@ -153,8 +153,11 @@ class ArmsEnv(Env):
         err = reach_error(self.reach, layout.mounts, layout.targets)
         tip_d = jnp.linalg.norm(layout.targets[:, None] - tips[None], axis=-1)
         ok = err <= self.cfg.target_tolerance
-        if self.cfg.schedule.rule == "no_cross":
-            ok &= ~crossing_paths(tasks, layout, tips, self.cfg.schedule.clearance)
+        sc = self.cfg.schedule
+        if sc.rule == "no_cross":
+            ok &= ~crossing_paths(tasks, layout, tips, sc.clearance)
+        elif sc.rule == "shape_check":
+            ok &= ~shape_conflicts(self.reach, tasks, layout, x, sc.clearance, sc.lk_max)
         cost = jnp.where(ok, tip_d, jnp.inf)
         return T.greedy_schedule(tasks, self.spec, tips, layout.targets, n_concurrent=n_concurrent, cost=cost)
 
@@ -184,7 +187,7 @@ class ArmsEnv(Env):
         rod, pm = P.step(p, s.rod, action, s.layout.obstacles, s.layout.workspace)
         tips = rod.x[:, -1]
         braid = topo.braid_update(s.braid, tips)
-        feats = topo.topo_features(rod.x, braid.length, self.topo_cfg)
+        feats = topo.topo_features(rod.x, braid.length, self.topo_cfg, prev_pairs=s.topo.pairs)
         assigned = s.tasks.assignment >= 0
         d_now = self._dist(s.tasks, s.layout, tips)
         held = s.held & (~assigned | (d_now <= cfg.target_tolerance))
@@ -197,7 +200,7 @@ class ArmsEnv(Env):
         tasks = jax.tree.map(lambda a, b: jnp.where(boundary, a, b), adv_tasks, s.tasks)
         n_conc = self._n_concurrent(braid)
         if sched is None:
-            sched_act = self.greedy(tasks, s.layout, tips, n_conc)
+            sched_act = self.greedy(tasks, s.layout, tips, n_conc, rod.x)
         else:
             sched_act = jnp.asarray(sched, jnp.int32)
         sched_tasks, n_rej = T.apply_schedule(tasks, self.spec, sched_act, n_concurrent=n_conc)
@@ -266,6 +269,28 @@ def crossing_paths(tasks: T.TaskState, layout: Layout, tips: jax.Array, clearanc
     gap = _segment_gap_2d(m[None, :, None], tg[:, None, None], m[None, None, :], foot_end[None, None, :])
     n = m.shape[0]
     return jnp.any((gap < clearance) & ~jnp.eye(n, dtype=bool)[None], axis=-1)
+
+
+def shape_conflicts(table: ReachTable, tasks: T.TaskState, layout: Layout, x: jax.Array, clearance: float,
+                    lk_max: float) -> jax.Array:
+    """(K, N) bool: the static shape arm i would take at target k (``reach.predicted_shape``)
+    comes within ``clearance`` m (centreline to centreline) of, or links with |Lk| >= ``lk_max``,
+    another arm j: a busy arm's static shape at its own target, an idle arm's current
+    centreline ``x[j]`` (N, M, 3)."""
+    m, tg = layout.mounts, layout.targets
+    busy = tasks.assignment >= 0
+    shape = jax.vmap(lambda mt: jax.vmap(lambda t: predicted_shape(table, mt, t))(tg))(m)  # (N, K, M, 3)
+    own = jax.vmap(lambda mt, t: predicted_shape(table, mt, t))(m, tg[jnp.maximum(tasks.assignment, 0)])
+    others = jnp.where(busy[:, None, None], own, x)  # (N, M, 3)
+
+    def conflict(cand, other):
+        d = jnp.min(jnp.linalg.norm(cand[:, None] - other[None], axis=-1))
+        return (d < clearance) | (jnp.abs(topo.linking_number(cand, other)) >= lk_max)
+
+    c = jax.vmap(lambda arm_shapes: jax.vmap(lambda cand: jax.vmap(lambda o: conflict(cand, o))(others))(arm_shapes))(shape)
+    n = m.shape[0]
+    c = c & ~jnp.eye(n, dtype=bool)[:, None, :]  # (N, K, N): candidate arm, task, other arm
+    return jnp.any(c, axis=-1).T
 
 
 @functools.lru_cache(maxsize=None)

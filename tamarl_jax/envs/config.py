@@ -17,7 +17,7 @@ import yaml
 CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "configs")
 
 
-SCHEDULER_RULES = ("nearest", "no_cross")
+SCHEDULER_RULES = ("nearest", "no_cross", "shape_check")
 
 
 class ConfigError(ValueError):
@@ -55,13 +55,17 @@ class ScheduleConfig:
     ``rule``: the built-in scheduler, "nearest" (the nearest free arm that can reach the target)
     or "no_cross" (the same, but a process waits rather than go to an arm whose straight path
     from its mount to the target, seen from above, passes within ``clearance`` m of another arm's
-    footprint: a busy arm's mount-to-target segment, an idle arm's mount-to-tip segment)."""
+    footprint: a busy arm's mount-to-target segment, an idle arm's mount-to-tip segment), or
+    "shape_check" (the same, but the arm is not eligible when the static shape it would hold at
+    the target comes within ``clearance`` m of another arm or links with it by |Lk| >=
+    ``lk_max``: busy arms at their own targets' static shapes, idle arms where they are)."""
 
     control_steps: int = 4
     time_window: int = 80
     latency: int = 1
     rule: str = "nearest"
     clearance: float = 0.06
+    lk_max: float = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,12 +92,15 @@ class TopologyConfig:
     below it is not charged (bent neighbours that reach past each other stay near 0.1-0.2).
     ``c1`` = 20 letters and ``tp_warning`` = 0.6 are calibrated on the scripted baselines
     (``envs/calibrate.py``, docs/environment.md): the no_cross controller's event-free episodes
-    are SAFE on >= 95% of steps and WARNING precedes >= 85% of the blind controller's events by
-    >= 0.5 s, on the simple and the complex scenario."""
+    are SAFE on >= 95% of steps and WARNING precedes >= 80% of the blind controller's events by
+    >= 0.5 s, on the simple and the complex scenario. ``lk_release``: an entangled pair is
+    released only when its |Lk| falls below this (hysteresis), so a wrap hovering at
+    lk_entangled counts as one event."""
 
     c1: float = 20.0
     lk_safe: float = 0.25
     lk_entangled: float = 0.5
+    lk_release: float = 0.4
     tp_warning: float = 0.6
     braid_capacity: int = 64
     aware: bool = True
@@ -198,10 +205,12 @@ def validate(cfg: EnvConfig) -> EnvConfig:
     if s.rule not in SCHEDULER_RULES:
         _fail("schedule.rule", f"one of {list(SCHEDULER_RULES)}", s.rule)
     _num("schedule.clearance", s.clearance, 0.0, 10.0)
+    _num("schedule.lk_max", s.lk_max, 0.0, 10.0, lo_open=True)
     t = cfg.topology
     _num("topology.c1", t.c1, 0.0, 1e6, lo_open=True)
     _num("topology.lk_entangled", t.lk_entangled, 0.0, 10.0, lo_open=True)
     _num("topology.lk_safe", t.lk_safe, 0.0, t.lk_entangled)
+    _num("topology.lk_release", t.lk_release, 0.0, t.lk_entangled, lo_open=True)
     _num("topology.tp_warning", t.tp_warning, 0.0, 1e6, lo_open=True)
     _num("topology.braid_capacity", t.braid_capacity, 1, 4096, integer=True)
     try:

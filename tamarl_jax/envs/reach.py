@@ -28,12 +28,14 @@ EXTENSIONS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 
 @struct.dataclass
 class ReachTable:
-    """``bend`` (R,), ``extension`` (R,) commands; ``radial`` (R,) and ``depth`` (R,) tip offsets [m]."""
+    """``bend`` (R,), ``extension`` (R,) commands; ``radial`` (R,) and ``depth`` (R,) tip offsets [m];
+    ``shape`` (R, M, 3) the settled centreline relative to the mount [m], bent towards +x."""
 
     bend: jax.Array
     extension: jax.Array
     radial: jax.Array
     depth: jax.Array
+    shape: jax.Array
 
 
 def disk_to_square(u: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -77,15 +79,16 @@ def _single_arm_table(q: P.RodParams, settle_s: float) -> ReachTable:
     def settle(a):
         def body(s, _):
             s, _ = P.step(q, s, a[None], obst, ws)
-            return s, s.x[0, -1]
+            return s, s.x[0]
 
-        _, tips = jax.lax.scan(body, s0, None, length=n_steps)
-        return jnp.mean(tips[-tail:], axis=0)
+        _, xs = jax.lax.scan(body, s0, None, length=n_steps)
+        return jnp.mean(xs[-tail:], axis=0)
 
-    tips = np.asarray(jax.jit(jax.vmap(settle))(actions))
+    shapes = np.asarray(jax.jit(jax.vmap(settle))(actions))
+    tips = shapes[:, -1]
     return ReachTable(bend=jnp.asarray(b, jnp.float32), extension=jnp.asarray(e, jnp.float32),
                       radial=jnp.asarray(np.hypot(tips[:, 0], tips[:, 1]), jnp.float32),
-                      depth=jnp.asarray(-tips[:, 2], jnp.float32))
+                      depth=jnp.asarray(-tips[:, 2], jnp.float32), shape=jnp.asarray(shapes, jnp.float32))
 
 
 def inverse(table: ReachTable, radial, depth) -> tuple[jax.Array, jax.Array]:
@@ -93,6 +96,20 @@ def inverse(table: ReachTable, radial, depth) -> tuple[jax.Array, jax.Array]:
     d = (table.radial - radial[..., None]) ** 2 + (table.depth - depth[..., None]) ** 2
     i = jnp.argmin(d, axis=-1)
     return table.bend[i], table.extension[i]
+
+
+def predicted_shape(table: ReachTable, mount: jax.Array, target: jax.Array) -> jax.Array:
+    """(M, 3) static centreline [m] of an arm mounted at ``mount`` (3,) holding the table command
+    nearest ``target`` (3,) (the command ``scripted.reach_policy`` starts from), turned to the
+    target's azimuth."""
+    rel = target - mount
+    d = (table.radial - jnp.hypot(rel[0], rel[1])) ** 2 + (table.depth + rel[2]) ** 2
+    x = table.shape[jnp.argmin(d)]
+    tip = x[-1]
+    phi = jnp.arctan2(rel[1], rel[0]) - jnp.arctan2(tip[1], tip[0])
+    c, s = jnp.cos(phi), jnp.sin(phi)
+    xy = jnp.stack([c * x[:, 0] - s * x[:, 1], s * x[:, 0] + c * x[:, 1]], -1)
+    return mount + jnp.concatenate([xy, x[:, 2:]], -1)
 
 
 def reach_error(table: ReachTable, mounts: jax.Array, points: jax.Array) -> jax.Array:

@@ -50,19 +50,21 @@ def wrap_policy(env, period_steps: int = 80, bend: float = 0.75, swing: bool = F
     return act
 
 
-BASELINES = ("reach", "no_cross")
+BASELINES = ("reach", "no_cross", "shape_check")
 
 
 def make_baseline(name: str, scenario: str = "simple", **overrides):
     """(env, policy) of a scripted baseline on ``scenario`` (a config name or path, with
     ``make_env`` overrides): "reach" is the topology-blind ``reach_policy`` with the nearest-arm
-    greedy scheduler; "no_cross" is the same controller with the topology-aware scheduler rule
-    ``schedule.rule: no_cross`` (a process waits rather than send an arm across another)."""
+    greedy scheduler; "no_cross" and "shape_check" are the same controller with a topology-aware
+    scheduler rule of that name (``schedule.rule``): a process waits rather than go to an arm whose
+    path crosses another arm seen from above (no_cross), or whose static shape at the target would
+    touch or link with another arm (shape_check)."""
     from tamarl_jax.envs.arms_env import make_env
 
     if name not in BASELINES:
         raise ValueError(f"policy must be one of {list(BASELINES)}, got {name!r}")
-    if name == "no_cross":
-        overrides["schedule"] = {**overrides.get("schedule", {}), "rule": "no_cross"}
+    if name != "reach":
+        overrides["schedule"] = {**overrides.get("schedule", {}), "rule": name}
     env = make_env(scenario, **overrides)
     return env, reach_policy(env)
