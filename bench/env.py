@@ -5,7 +5,12 @@ For each scenario and batch size B, times a jitted ``lax.scan`` of T steps of
 and reports environment steps per second (B * T / seconds) and compile time; the same environment
 on the reference physics model (``RodParams.reference()``, the earlier explicit 21-node model) is
 timed in the same process and printed as a ratio.
-Run: ``python bench/env.py [--scenarios simple,medium,complex] [--batch-sizes ...] [--out f.json]``.
+With ``--seeds S`` it also times the training driver's situation: the same rollout of B envs
+under a ``vmap`` over S seeds, where the lazy auto-reset's ``lax.cond`` is batched and both
+branches (a fresh reset of every env) run on every step, against the reset pool (one fresh
+episode per env drawn at the start of the T-step rollout, as ``MAPPOConfig.reset_pool`` = 1
+does), printed as a ratio.
+Run: ``python bench/env.py [--scenarios simple,medium,complex] [--batch-sizes ...] [--seeds S] [--out f.json]``.
 """
 
 from __future__ import annotations
@@ -45,6 +50,35 @@ def rollout_program(env, steps: int):
     return run
 
 
+def seed_vmap_program(env, steps: int, pool: bool):
+    """jit(vmap over seeds) of a T-step auto-resetting rollout of B envs: lazy in-step reset, or
+    a reset pool of one fresh episode per env drawn before the rollout."""
+    venv = VmapWrapper(env)
+    auto = AutoResetWrapper(venv)
+    n, a = env.n_arms, env.action_size
+
+    def run(keys):
+        state = auto.reset(keys)
+        p = auto.reset_pool(jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys), 1) if pool else None
+        idx = jnp.zeros((keys.shape[0],), jnp.int32)
+
+        def body(carry, t):
+            s, idx = carry
+            act = jax.random.uniform(jax.random.fold_in(keys[0], t), (keys.shape[0], n, a), minval=-1.0, maxval=1.0)
+            em = s.info["episode_metrics"]
+            nxt = venv.step(s, act)
+            if pool:
+                s, idx = auto.reset_done(nxt, em, pool=p, pool_index=idx)
+            else:
+                s = auto.reset_done(nxt, em)
+            return (s, idx), s.reward.mean()
+
+        (state, _), r = jax.lax.scan(body, (state, idx), jnp.arange(steps))
+        return r.sum() + state.metrics["nan"].sum()
+
+    return jax.jit(jax.vmap(run))
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", default="simple,medium,complex")
@@ -52,6 +86,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps", type=int, default=20, help="control steps per timed call")
     ap.add_argument("--out", default=None)
     ap.add_argument("--no-reference", action="store_true", help="skip the reference physics model")
+    ap.add_argument("--seeds", type=int, default=0, help="also time B envs under a vmap over this many seeds: "
+                                                          "lazy reset against the reset pool")
     args = ap.parse_args(argv)
     hw = hardware()
     print(f"# environment benchmark on {hw['device']} ({hw['backend']}), JAX {hw['jax']}, {hw['cpu_count']} CPU cores")
@@ -79,7 +115,25 @@ def main(argv=None) -> dict:
             rows.append(row)
             print(f"{name:>8} {env.n_arms:>4} {b:>6} {args.steps:>5} {compile_s:>9.1f} {per_call:>8.3f} {rate:>12.0f}"
                   + tail, flush=True)
-    result = {"hardware": hw, "rows": rows}
+    seed_rows = []
+    if args.seeds:
+        print(f"# under a vmap over {args.seeds} seeds, {args.steps}-step rollouts: in-step lazy reset vs reset pool")
+        print(f"{'scenario':>8} {'batch':>6} {'lazy env-steps/s':>16} {'pool env-steps/s':>16} {'ratio':>6}")
+        for name in args.scenarios.split(","):
+            env = make_env(name)
+            lazy, pooled = seed_vmap_program(env, args.steps, False), seed_vmap_program(env, args.steps, True)
+            for b in csv_ints(args.batch_sizes):
+                keys = jax.vmap(lambda k: jax.random.split(k, b))(jax.random.split(jax.random.PRNGKey(1), args.seeds))
+                total = args.seeds * b * args.steps
+                _, t_lazy = time_compiled(lazy, keys, repeats=3, min_seconds=0.0)
+                _, t_pool = time_compiled(pooled, keys, repeats=3, min_seconds=0.0)
+                row = {"scenario": name, "seeds": args.seeds, "batch": b, "steps": args.steps,
+                       "lazy_env_steps_per_s": total / t_lazy, "pool_env_steps_per_s": total / t_pool,
+                       "ratio_pool_vs_lazy": t_lazy / t_pool}
+                seed_rows.append(row)
+                print(f"{name:>8} {b:>6} {row['lazy_env_steps_per_s']:>16.0f} {row['pool_env_steps_per_s']:>16.0f} "
+                      f"{row['ratio_pool_vs_lazy']:>5.2f}x", flush=True)
+    result = {"hardware": hw, "rows": rows, "seed_vmap_rows": seed_rows}
     write_json(args.out, result)
     return result
 

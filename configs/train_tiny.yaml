@@ -9,6 +9,7 @@ env:
 mappo:
   num_envs: 4
   rollout_len: 16
+  reset_pool: 2   # 12-step episodes: an env can finish twice in a 16-step rollout
   num_updates: 4
   epochs: 2
   minibatch_size: 64

@@ -70,6 +70,11 @@ class MAPPOConfig:
     them per control step as they are. time_limit: "terminal" (the window end is a terminal state;
     the critic's global state carries the time left) or "bootstrap" (the window end is a
     truncation, bootstrapped with gamma V(s_T); the time left is hidden from the critic).
+    reset_pool: fresh episodes drawn per environment at the start of every rollout, from which
+    environments that finish during the rollout restart (no reset is computed inside the step);
+    an environment finishing more often than that within one rollout replays an entry, counted
+    in the metric ``reset_pool_reused``. 0 computes the fresh episodes in the step instead
+    (only on steps where some environment is done; under the seed vmap on every step).
     """
 
     algo: str = "ta_mappo"
@@ -96,6 +101,7 @@ class MAPPOConfig:
     value_norm_beta: float = 0.999
     discount_per_schedule_step: bool = True
     time_limit: str = "terminal"
+    reset_pool: int = 1
 
     @staticmethod
     def for_algo(algo: str, **fields) -> "MAPPOConfig":
@@ -122,6 +128,7 @@ class MAPPOConfig:
         need(isinstance(self.env_overrides, dict), "env_overrides", "a mapping of env config overrides")
         for f in ("topology_state", "topology_reward", "dynamic_discount", "discount_per_schedule_step"):
             need(isinstance(getattr(self, f), bool), f, "true or false")
+        need(is_int(self.reset_pool) and 0 <= self.reset_pool <= 64, "reset_pool", "an integer in [0, 64]")
         for f in ("num_envs", "rollout_len", "num_updates", "epochs", "minibatch_size"):
             need(is_int(getattr(self, f)) and getattr(self, f) >= 1, f, "an integer >= 1")
         need(is_num(self.lr) and self.lr > 0, "lr", "> 0")
@@ -329,12 +336,15 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     control_steps = getattr(getattr(getattr(env, "cfg", None), "schedule", None), "control_steps", 1)
     v_reset = auto.reset
 
-    def v_step(s, act):
-        """Auto-resetting step of the batch of envs that also returns the pre-reset global states
-        and observations."""
+    def v_step(s, act, pool, pool_index):
+        """Auto-resetting step of the batch of envs (from ``pool`` when ``cfg.reset_pool``) that
+        also returns the pre-reset global states and observations and the new pool index."""
         em = s.info["episode_metrics"]
         nxt = venv.step(s, act)
-        return auto.reset_done(nxt, em), nxt.info["global_state"], nxt.obs
+        if pool is None:
+            return auto.reset_done(nxt, em), nxt.info["global_state"], nxt.obs, pool_index
+        s2, pool_index = auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
+        return s2, nxt.info["global_state"], nxt.obs, pool_index
 
     def raw_values(params, gs, obs):
         """Normalised V (..., N) of each arm from the global state (..., G) and its observation (..., N, O)."""
@@ -356,7 +366,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
                           env_state=es, key=key, update=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
 
     def rollout_step(carry, _):
-        params, vn, s, key = carry
+        params, vn, s, key, pool, pool_index = carry
         key, k = jax.random.split(key)
         mean, log_std = actor.apply(params["actor"], s.obs)
         u, act, logp = nets.sample_squashed(k, mean, log_std)
@@ -367,7 +377,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         v = vn.denormalize(v_raw)
         status = s.pipeline_state.topo.status
         gamma = step_discount(cfg, status, topo_cfg, control_steps)
-        s2, final_gs, final_obs = v_step(s, act)
+        s2, final_gs, final_obs, pool_index = v_step(s, act, pool, pool_index)
         boot = truncation_bootstrap(cfg, gamma, s2.info["truncated"], values(params, vn, final_gs, final_obs))
         reward = s2.info["arm_rewards"]
         bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
@@ -381,11 +391,14 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         ep["episodes"] = jnp.sum(ep_done)
         ep["step_reward"] = jnp.mean(reward)
         ep["nonfinite_steps"] = jnp.sum(bad)
-        return (params, vn, s2, key), (tr, ep)
+        return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
     def update(ts: TrainState, _):
-        (params, vn, es, key), (traj, ep) = jax.lax.scan(
-            rollout_step, (ts.params, ts.value_norm, ts.env_state, ts.key), None, cfg.rollout_len)
+        key, k_pool = jax.random.split(ts.key)
+        pool = auto.reset_pool(jax.random.split(k_pool, cfg.num_envs), cfg.reset_pool) if cfg.reset_pool else None
+        pool_index = jnp.zeros((cfg.num_envs,), jnp.int32)
+        (params, vn, es, key, _, pool_index), (traj, ep) = jax.lax.scan(
+            rollout_step, (ts.params, ts.value_norm, ts.env_state, key, pool, pool_index), None, cfg.rollout_len)
         last_v = values(params, vn, es.info["global_state"], es.obs)
         bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))
         adv, ret = gae(traj.reward + traj.bootstrap, traj.value, bt(traj.done), bt(traj.gamma), last_v, cfg.gae_lambda)
@@ -407,7 +420,9 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         nan = jnp.float32(jnp.nan)
         metrics = {k_: jnp.where(count > 0, v_ / jnp.maximum(count, 1), nan) for k_, v_ in sums.items()}
         steps = ts.env_steps + t * e
+        reused = jnp.sum(jnp.maximum(pool_index - cfg.reset_pool, 0)) if cfg.reset_pool else jnp.zeros((), jnp.int32)
         metrics.update(info, episodes=count, step_reward=step_reward, nonfinite_steps=nonfinite, env_steps=steps,
+                       reset_pool_reused=reused,
                        update=ts.update + 1,
                        value_mean=vn.stats()[0], value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]))
         ts = ts.replace(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,
