@@ -60,14 +60,42 @@ def test_half_wrap_is_the_boundary_and_a_full_wrap_is_entangled():
 
 
 def test_wrap_then_unwind_is_one_event_that_ends():
-    """Winding 0 -> 1 -> 0 turns: one event, ENTANGLED exactly while the wrap exceeds about
-    0.51 turn (|Lk| >= 0.5), SAFE again once unwound."""
+    """Winding 0 -> 1 -> 0 turns: one event. Without hysteresis ENTANGLED exactly while the wrap
+    exceeds about 0.51 turn (|Lk| >= 0.5); with the scenarios' lk_release = 0.4 it starts there
+    and ends only once |Lk| < 0.4 on the way back; SAFE again once unwound."""
     b = hanging_arm((0.0, 0.0), n=41)
     turns = np.concatenate([np.linspace(0.0, 1.0, 21), np.linspace(1.0, 0.0, 21)[1:]])
     ent = np.array([status_of([b, coiled_arm(turns=t)]) == T.ENTANGLED for t in turns])
     np.testing.assert_array_equal(ent, 0.983 * turns >= 0.5)
     assert int(entangle_onsets(ent).sum()) == 1
     assert status_of([b, coiled_arm(turns=0.0)]) != T.ENTANGLED
+    cfg = T.TopoConfig(lk_release=0.4)
+    prev, held = None, []
+    for t in turns:
+        f = T.topo_features(jnp.asarray(np.stack([b, coiled_arm(turns=t)]), jnp.float32), 0, cfg, prev_pairs=prev)
+        prev = f.pairs
+        held.append(bool(f.entangled))
+    held = np.array(held)
+    rising = np.arange(len(turns)) <= 20
+    expect = np.where(rising, 0.983 * turns >= 0.5, 0.983 * turns >= 0.4)
+    np.testing.assert_array_equal(held, expect)
+    assert held.sum() > ent.sum() and int(entangle_onsets(held).sum()) == 1
+
+
+def test_hysteresis_merges_a_wrap_hovering_at_the_threshold():
+    """|Lk| oscillating between 0.45 and 0.55: an event per crossing of 0.5 without hysteresis,
+    one event with lk_release = 0.4; dropping below 0.4 releases the pair."""
+    lk_seq = [0.3, 0.55, 0.45, 0.55, 0.45, 0.55, 0.35, 0.45]
+    plain, held, prev = [], [], None
+    cfg = T.TopoConfig(lk_release=0.4)
+    for v in lk_seq:
+        m = jnp.asarray([[0.0, v], [v, 0.0]], jnp.float32)
+        plain.append(bool(T.is_entangled(m, 0, cfg)))
+        held.append(bool(T.is_entangled(m, 0, cfg, prev)))
+        prev = T.entangled_pairs(m, cfg, prev)
+    assert int(entangle_onsets(np.array(plain)).sum()) == 3
+    np.testing.assert_array_equal(held, [False, True, True, True, True, True, False, False])
+    assert int(entangle_onsets(np.array(held)).sum()) == 1
 
 
 def _swap(p, i, sign, steps=12):
@@ -138,3 +166,20 @@ def test_three_arm_weave_is_not_entangled_and_warns_by_its_length():
     assert int(T.topo_features(arms, int(long.length), cfg).status) == T.WARNING
     assert int(T.topo_features(arms, 13, cfg).status) == T.SAFE
     assert int(T.topo_status(f.lk, 6, T.TopoConfig(br_entangled=6))) == T.ENTANGLED
+
+
+def test_warning_lead_time_and_safe_share_on_hand_made_traces():
+    """Lead time = length of the WARNING run right before each event; SAFE share counts only the
+    valid steps of event-free episodes."""
+    from tamarl_jax.envs.calibrate import lead_times, safe_share
+
+    lk = np.array([[0.1, 0.45, 0.45, 0.45, 0.6, 0.1, 0.2, 0.6, 0.1],
+                   [0.1, 0.1, 0.45, 0.1, 0.1, 0.1, 0.1, 0.1, 0.45]])
+    tr = {"lk": lk, "br": np.zeros_like(lk), "ent": lk >= 0.5,
+          "valid": np.array([[True] * 9, [True] * 8 + [False]])}
+    # episode 0: warned for 3 steps before the first event, 0 before the second (0.2 < 0.4)
+    np.testing.assert_allclose(lead_times(tr, 0.4, 20.0, 0.05), [0.15, 0.0])
+    assert safe_share(tr, 0.4, 20.0) == 7 / 8  # episode 1 only, its last step invalid
+    br = dict(tr, br=np.full_like(lk, 10.0))  # tanh(10 / 20) = 0.46 lifts every step to WARNING
+    np.testing.assert_allclose(lead_times(br, 0.5, 20.0, 0.05), [0.2, 0.1])
+    assert safe_share(br, 0.5, 20.0) == 0.0

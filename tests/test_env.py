@@ -262,6 +262,50 @@ def test_batched_auto_reset_matches_the_per_env_one():
     assert dones.sum() >= 3 and not np.all(dones == dones[:, :1])  # resets on different steps
 
 
+def test_reset_pool_restarts_done_envs_from_its_entries_in_order():
+    """With a pool of 2 fresh episodes per env, a done env restarts from entry 0, then 1, then 0
+    again (the reuse the index counts); the transition's reward and done are kept; envs not done
+    are untouched."""
+    env = make_env("simple", schedule={"control_steps": 1, "time_window": 2})
+    venv = VmapWrapper(env)
+    auto = AutoResetWrapper(venv)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    s = auto.reset(keys)
+    ps = s.pipeline_state  # env 1 starts one step into its window: it finishes one step earlier
+    s = s.replace(pipeline_state=ps.replace(tasks=ps.tasks.replace(t=jnp.array([0, 1], ps.tasks.t.dtype))))
+    pool = auto.reset_pool(jax.random.split(jax.random.PRNGKey(9), 2), 2)
+    assert pool.obs.shape[:2] == (2, 2)
+    idx = jnp.zeros((2,), jnp.int32)
+    a = jnp.zeros((2, env.n_arms, env.action_size))
+
+    @jax.jit
+    def step(s, idx):
+        em = s.info["episode_metrics"]
+        nxt = venv.step(s, a)
+        out, idx = auto.reset_done(nxt, em, pool=pool, pool_index=idx)
+        return nxt, out, idx
+
+    used = []
+    for _ in range(6):
+        before, nxt, s, new_idx = s, *step(s, idx)
+        done = np.asarray(nxt.done) > 0
+        for e in range(2):
+            if done[e]:
+                slot = int(idx[e]) % 2
+                np.testing.assert_array_equal(np.asarray(s.obs[e]), np.asarray(pool.obs[slot, e]))
+                np.testing.assert_array_equal(np.asarray(s.pipeline_state.layout.targets[e]),
+                                              np.asarray(pool.pipeline_state.layout.targets[slot, e]))
+                used.append((e, slot))
+            else:
+                np.testing.assert_array_equal(np.asarray(s.obs[e]), np.asarray(nxt.obs[e]))
+        np.testing.assert_array_equal(np.asarray(s.done), np.asarray(nxt.done))
+        np.testing.assert_array_equal(np.asarray(s.info["arm_rewards"]), np.asarray(nxt.info["arm_rewards"]))
+        np.testing.assert_array_equal(np.asarray(new_idx), np.asarray(idx) + done)
+        idx = new_idx
+    assert [u for u in used if u[0] == 0] == [(0, 0), (0, 1), (0, 0)]
+    assert int(idx[1]) == 3
+
+
 def test_eval_layouts_are_reproducible_and_valid(simple):
     a = eval_layouts(simple, 6, seed=3)
     b = eval_layouts("simple", 6, seed=3)
@@ -298,7 +342,10 @@ def test_render_and_video(simple, tmp_path):
      ({"schedule": {"time_window": -1}}, "'schedule.time_window'"), ({"speed": 1}, "unknown config field 'speed'"),
      ({"reward": {"precison": 1.0}}, "unknown config field 'reward.precison'"),
      ({"topology": {"aware": 1}}, "'topology.aware' must be true or false"),
-     ({"physics": {"radius": -1.0}}, "RodParams.radius"), ({"target_tolerance": 0}, "'target_tolerance'")],
+     ({"physics": {"radius": -1.0}}, "RodParams.radius"), ({"target_tolerance": 0}, "'target_tolerance'"),
+     ({"target_cross": 1.5}, "'target_cross' must be in"),
+     ({"schedule": {"rule": "fastest"}}, "'schedule.rule' must be one of"),
+     ({"topology": {"lk_release": 0.7}}, "'topology.lk_release' must be in (0.0, 0.5]")],
 )
 def test_config_errors_name_the_field(overrides, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
@@ -365,3 +412,34 @@ def test_no_cross_rule_keeps_arms_from_crossing_a_busy_arm():
         brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=-1))
         got = float(_segment_gap_2d(*(jnp.asarray(v) for v in (p0, p1, q0, q1))))
         assert abs(got - brute) < 5e-3 or (brute < 5e-3 and got == 0.0)
+
+
+def test_shape_check_rule_flags_static_shapes_that_touch_or_link():
+    """``predicted_shape`` puts the table tip on a table target at any azimuth; ``shape_conflicts``
+    flags sending arm 0 past a hanging arm 1 (its static shape passes within the clearance) and
+    not sending it the other way; with clearance 0 only the |Lk| bound decides."""
+    from tamarl_jax.envs.arms_env import shape_conflicts
+    from tamarl_jax.envs.reach import predicted_shape
+
+    env = make_env("simple", n_arms=2, n_targets=2, obstacles={"count": 0})
+    tab = env.reach
+    r = int(np.argmax(np.asarray(tab.radial)))
+    rad, dep = float(tab.radial[r]), float(tab.depth[r])
+    mount0 = jnp.array([0.0, 0.0, 0.0])
+    for phi in (0.3, 2.0, -2.5):
+        tgt = mount0 + jnp.array([rad * np.cos(phi), rad * np.sin(phi), -dep])
+        np.testing.assert_allclose(np.asarray(predicted_shape(tab, mount0, tgt)[-1]), np.asarray(tgt), atol=1e-5)
+    lay = env.sample_layout(jax.random.PRNGKey(0))
+    mounts = jnp.array([[0.0, 0.0, 0.0], [0.15, 0.03, 0.0]])
+    targets = jnp.array([[rad, 0.0, -dep], [-rad, 0.0, -dep]])  # past arm 1 / away from it
+    lay = lay.replace(mounts=mounts, targets=targets)
+    x = jnp.asarray(np.stack([np.linspace([0, 0, 0], [0, 0, -0.4], env.p.n_nodes),
+                              np.linspace([0.15, 0.03, 0], [0.15, 0.03, -0.4], env.p.n_nodes)]), jnp.float32)
+    tasks = T.init_state(env.spec, 2)
+    c = np.asarray(shape_conflicts(tab, tasks, lay, x, 0.06, 10.0))
+    assert c[0, 0] and not c[1, 0]
+    none = np.asarray(shape_conflicts(tab, tasks, lay, x, 0.0, 10.0))
+    assert not none.any()
+    lk = abs(float(jax.jit(lambda a, b: __import__("tamarl_jax").topology.linking_number(a, b))(
+        predicted_shape(tab, mounts[0], targets[0]), x[1])))
+    assert bool(shape_conflicts(tab, tasks, lay, x, 0.0, 0.5 * lk)[0, 0]) and lk > 1e-3

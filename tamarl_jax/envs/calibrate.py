@@ -104,9 +104,15 @@ def main(argv=None) -> int:
     print(f"{'tp_warning':>10s} {'c1':>5s} {'safe':>6s} {'lead_ok':>8s} {'lead_med_s':>10s} {'events':>6s}")
     for r in rows:
         print(f"{r['tp_warning']:10.2f} {r['c1']:5.0f} {r['safe_share']:6.3f} {r['lead_ok']:8.3f} {r['lead_median_s']:10.2f} {r['events']:6d}")
+    cfg = env_b.topo_cfg
+    lead = lead_times(tangle, cfg.tp_warning, cfg.c1, env_b.control_dt)
+    dist = {q: float(np.percentile(lead, q)) for q in (0, 10, 25, 50, 75, 90, 100)} if lead.size else {}
+    print(f"scenario config (tp_warning {cfg.tp_warning}, c1 {cfg.c1}): SAFE share {safe_share(safe, cfg.tp_warning, cfg.c1):.3f}; "
+          f"lead times of {lead.size} events [s], percentiles " + ", ".join(f"p{q} {v:.2f}" for q, v in dist.items()))
     if args.out:
         with open(args.out, "w") as f:
-            json.dump({"scenario": args.scenario, "episodes": args.episodes, "seed": args.seed, "rows": rows}, f, indent=1)
+            json.dump({"scenario": args.scenario, "episodes": args.episodes, "seed": args.seed, "rows": rows,
+                       "config": {"tp_warning": cfg.tp_warning, "c1": cfg.c1, "lead_times_s": lead.tolist()}}, f, indent=1)
     return 0
 
 
