@@ -387,7 +387,7 @@ def test_no_cross_rule_keeps_arms_from_crossing_a_busy_arm():
     """Arm 1 is busy at a target to its right; a new target past arm 1's path is nearest to arm
     0's tip, but sending arm 0 there crosses arm 1: the nearest rule sends arm 0, no_cross sends
     arm 2 (whose path is clear), and waits when only crossing arms are free."""
-    from tamarl_jax.envs.arms_env import _segment_gap_2d
+    from tamarl_jax.envs.rules import segment_gap_2d
 
     near = make_env("simple", n_arms=3, n_targets=2, obstacles={"count": 0})
     rule = make_env("simple", n_arms=3, n_targets=2, obstacles={"count": 0}, schedule={"rule": "no_cross"})
@@ -410,7 +410,7 @@ def test_no_cross_rule_keeps_arms_from_crossing_a_busy_arm():
         s = np.linspace(0, 1, 401)[:, None]
         a, b = p0 + s * (p1 - p0), q0 + s * (q1 - q0)
         brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=-1))
-        got = float(_segment_gap_2d(*(jnp.asarray(v) for v in (p0, p1, q0, q1))))
+        got = float(segment_gap_2d(*(jnp.asarray(v) for v in (p0, p1, q0, q1))))
         assert abs(got - brute) < 5e-3 or (brute < 5e-3 and got == 0.0)
 
 
@@ -418,7 +418,7 @@ def test_shape_check_rule_flags_static_shapes_that_touch_or_link():
     """``predicted_shape`` puts the table tip on a table target at any azimuth; ``shape_conflicts``
     flags sending arm 0 past a hanging arm 1 (its static shape passes within the clearance) and
     not sending it the other way; with clearance 0 only the |Lk| bound decides."""
-    from tamarl_jax.envs.arms_env import shape_conflicts
+    from tamarl_jax.envs.rules import shape_conflicts
     from tamarl_jax.envs.reach import predicted_shape
 
     env = make_env("simple", n_arms=2, n_targets=2, obstacles={"count": 0})
