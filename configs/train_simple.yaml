@@ -1,4 +1,4 @@
-# Default TA-MAPPO run on the simple scenario (4 arms, 4 targets), sized for about 5 minutes
+# Default TA-MAPPO run on the simple scenario (4 arms, 4 targets), sized for about 2 minutes
 # wall on a 2-core CPU (2 seeds x 8 envs x 32 steps x 80 updates = 20480 env steps per seed).
 # On a GPU raise seeds / num_envs / num_updates (see docs/training.md). lr is 3e-4, not Table 3's
 # 1e-4: at this budget (2,560 Adam steps) 1e-4 barely moves the policy; 3e-4 learned to reach
