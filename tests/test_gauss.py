@@ -69,16 +69,81 @@ def test_writhe_of_closed_ring_and_straight_line_is_zero():
     assert abs(float(T.writhe(f32(hanging_arm((0.0, 0.0)))))) < 1e-6
 
 
+def _elastica(fn, *curves):
+    """PyElastica's numba Klenin-Langowski sum (an independent implementation of the same
+    polyline integrals) on (n, 3) curves, float64."""
+    from elastica.rod import knot_theory as kt
+
+    args = [np.ascontiguousarray(np.asarray(c, np.float64).T[None]) for c in curves]
+    return float(getattr(kt, fn)(*args)[0])
+
+
+def _closed(c):
+    return np.concatenate([c, c[:1]])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_lk_and_wr_equal_pyelastica_on_random_open_and_closed_curves(seed):
+    """Absolute values, not only signs: Lk of two random polylines and Wr of each, open and
+    closed (closed = the first node appended), against PyElastica's _compute_link /
+    _compute_writhe in float64."""
+    rng = np.random.default_rng(seed)
+    a = np.cumsum(rng.normal(size=(9, 3)), axis=0)
+    b = np.cumsum(rng.normal(size=(7, 3)), axis=0) + rng.normal(size=3)
+    with jax.enable_x64(True):
+        for closed in (False, True):
+            ca, cb = (_closed(a), _closed(b)) if closed else (a, b)
+            lk = float(T.linking_number(jnp.asarray(a), jnp.asarray(b), closed=closed))
+            assert abs(lk - _elastica("_compute_link", ca, cb)) < 1e-9
+            for c, cc in ((a, ca), (b, cb)):
+                wr = float(T.writhe(jnp.asarray(c), closed=closed))
+                assert abs(wr - _elastica("_compute_writhe", cc)) < 1e-9
+    if seed == 0:  # the float32 path agrees with the float64 reference too
+        assert abs(float(T.writhe(f32(a))) - _elastica("_compute_writhe", a)) < 1e-4
+
+
+def _torus_curve(t, a):
+    """(1, 3) torus curve ((1 + a cos 3t) cos t, (1 + a cos 3t) sin t, a sin 3t): an unknot that
+    coils three times round a ring, chiral, with non-zero writhe."""
+    r = 1 + a * np.cos(3 * t)
+    return np.stack([r * np.cos(t), r * np.sin(t), a * np.sin(3 * t)], -1)
+
+
+def _fuller_writhe(a, n=8192):
+    """Wr of the torus curve by Fuller's formula against the planar unit circle (Wr = 0),
+    Wr = (1/2pi) closed-integral of (T0 x T) . (T0' + T') / (1 + T0 . T) dt, valid as T never
+    points opposite to the circle's tangent T0; analytic tangents, spectral derivatives. A
+    single integral over the tangent indicatrix, independent of the Gauss double integral."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    r, dr = 1 + a * np.cos(3 * t), -3 * a * np.sin(3 * t)
+    d = np.stack([dr * np.cos(t) - r * np.sin(t), dr * np.sin(t) + r * np.cos(t), 3 * a * np.cos(3 * t)], -1)
+    tan = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    tan0 = np.stack([-np.sin(t), np.cos(t), 0 * t], -1)
+    k = np.fft.fftfreq(n, d=1.0 / n)
+    der = lambda f: np.real(np.fft.ifft(1j * k[:, None] * np.fft.fft(f, axis=0), axis=0))
+    assert np.min(np.sum(tan0 * tan, -1)) > -0.5
+    return float(np.mean(np.sum(np.cross(tan0, tan) * (der(tan0) + der(tan)), -1) / (1 + np.sum(tan0 * tan, -1))))
+
+
+def test_writhe_of_a_coiled_ring_matches_fullers_formula():
+    """The torus curve's writhe (Fuller: -0.7527 for a = 0.3) is matched by the polyline Gauss
+    integral to second order in the segment length: error 1.3e-3 at 200 nodes, 3.2e-4 at 400."""
+    ref = _fuller_writhe(0.3)
+    assert abs(ref + 0.7527) < 1e-4
+    with jax.enable_x64(True):
+        err = [float(T.writhe(jnp.asarray(_torus_curve(np.linspace(0, 2 * np.pi, m, endpoint=False), 0.3)),
+                              closed=True)) - ref for m in (200, 400)]
+    assert abs(err[1]) < 1e-3 and 3.5 < err[0] / err[1] < 4.5
+
+
 def test_helix_writhe_sign_and_reference_value():
-    """An open right-handed helix has positive writhe; checked against a float64 fine midpoint
-    sum of the same curve refined 64 times (an independent quadrature of eq. 7)."""
+    """An open right-handed helix: positive writhe, equal to PyElastica's sum on the same
+    polyline (0.844 here)."""
     t = np.linspace(0, 4 * np.pi, 41)
     helix = np.stack([np.cos(t), np.sin(t), 0.3 * t], -1)
-    with jax.enable_x64(True):
-        fine = float(T.writhe(jnp.asarray(refine(helix, 64)), method="midpoint"))
-    exact = float(T.writhe(f32(helix)))
-    assert exact > 0.1
-    assert abs(exact - fine) < 2e-3
+    ref = _elastica("_compute_writhe", helix)
+    assert 0.8 < ref < 0.9
+    assert abs(float(T.writhe(f32(helix))) - ref) < 1e-4
 
 
 curve_strategy = st.integers(0, 10_000)
@@ -219,3 +284,26 @@ def test_bad_inputs_raise_clear_errors():
         T.writhe(f32(np.zeros((1, 3))))
     with pytest.raises(ValueError, match="arms"):
         T.linking_matrix(f32(np.zeros((3, 4, 2))))
+
+
+def test_lk_gradient_matches_central_differences_in_float64():
+    """dLk/dx of two random polylines (all node coordinates) against central differences (h 1e-6)."""
+    rng = np.random.default_rng(3)
+    a = np.cumsum(rng.normal(size=(6, 3)), axis=0)
+    b = np.cumsum(rng.normal(size=(5, 3)), axis=0) + 0.7
+    with jax.enable_x64(True):
+        f = jax.jit(lambda x, y: T.linking_number(x, y))
+        ga, gb = jax.grad(f, argnums=(0, 1))(jnp.asarray(a), jnp.asarray(b))
+        h = 1e-6
+        for g, base, which in ((ga, a, 0), (gb, b, 1)):
+            fd = np.zeros_like(base)
+            for idx in np.ndindex(base.shape):
+                e = np.zeros_like(base)
+                e[idx] = h
+                args = [a, b]
+                args[which] = base + e
+                plus = float(f(*map(jnp.asarray, args)))
+                args[which] = base - e
+                fd[idx] = (plus - float(f(*map(jnp.asarray, args)))) / (2 * h)
+            assert np.max(np.abs(np.asarray(g) - fd)) < 1e-7 * max(1.0, np.max(np.abs(fd)))
+            assert np.max(np.abs(fd)) > 1e-3

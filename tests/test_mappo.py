@@ -79,15 +79,24 @@ def test_squashed_log_prob_is_finite_at_saturation():
     np.testing.assert_allclose(float(lp), ref, rtol=1e-5)
 
 
-def test_value_norm_tracks_mean_and_std_and_round_trips():
-    vn = ValueNorm.init(beta=0.9)
-    x = jnp.asarray(np.random.default_rng(1).normal(3.0, 2.0, size=4000), jnp.float32)
-    assert float(vn.normalize(jnp.array(5.0))) == 5.0
-    for chunk in x.reshape(40, 100):
-        vn = vn.update(chunk)
-    m, s = vn.stats()
-    assert abs(float(m) - 3.0) < 0.3 and abs(float(s) - 2.0) < 0.3
+def test_value_norm_is_the_debiased_exponential_moment_and_round_trips():
+    """After batches x_1..x_k the mean is sum_i b^(k-i) (1-b) mean(x_i) / (1 - b^k), the same for
+    the mean square; a missing debias (or beta applied the wrong way) fails at 1e-6."""
+    beta = 0.9
+    vn = ValueNorm.init(beta=beta)
+    assert float(vn.normalize(jnp.array(5.0))) == 5.0  # (0, 1) before the first update
+    rng = np.random.default_rng(1)
+    batches = [rng.normal(3.0 + i, 2.0, size=50) for i in range(3)]
+    for i, x in enumerate(batches, start=1):
+        vn = vn.update(jnp.asarray(x, jnp.float32))
+        w = np.array([beta ** (i - j) * (1 - beta) for j in range(1, i + 1)]) / (1 - beta ** i)
+        mean = sum(wj * xb.mean() for wj, xb in zip(w, batches))
+        mean_sq = sum(wj * np.mean(xb ** 2) for wj, xb in zip(w, batches))
+        m, s = vn.stats()
+        np.testing.assert_allclose(float(m), mean, rtol=1e-5)
+        np.testing.assert_allclose(float(s), np.sqrt(mean_sq - mean ** 2), rtol=1e-5)
     y = jnp.array([-1.0, 0.0, 7.5])
+    np.testing.assert_allclose(np.asarray(vn.normalize(y)), (np.asarray(y) - float(m)) / float(s), rtol=1e-5)
     np.testing.assert_allclose(np.asarray(vn.denormalize(vn.normalize(y))), np.asarray(y), rtol=1e-5, atol=1e-5)
 
 

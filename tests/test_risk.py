@@ -75,3 +75,22 @@ def test_features_on_constructed_arms():
 def test_config_errors_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=rf"TopoConfig\.{field} must be"):
         T.TopoConfig(**kwargs)
+
+
+def test_tp_gradient_matches_central_differences_in_float64():
+    """dTP/dx through the Lk matrix of three arms (unique largest |Lk|, below the entanglement
+    threshold) against central differences; the braid term does not depend on the shapes."""
+    rng = np.random.default_rng(6)
+    arms = np.stack([np.cumsum(rng.normal(scale=0.1, size=(6, 3)), axis=0) + np.array([0.2 * i, 0.0, 0.0])
+                     for i in range(3)])
+    with jax.enable_x64(True):
+        tp = jax.jit(lambda x: T.topo_features(x, 4, T.TopoConfig()).tp)
+        lk = np.abs(np.asarray(T.linking_matrix(jnp.asarray(arms))))[np.triu_indices(3, 1)]
+        assert 0.05 < lk.max() < 0.45 and np.sort(lk)[-1] - np.sort(lk)[-2] > 0.01
+        g = np.asarray(jax.grad(tp)(jnp.asarray(arms)))
+        h, fd = 1e-6, np.zeros_like(arms)
+        for idx in np.ndindex(arms.shape):
+            e = np.zeros_like(arms)
+            e[idx] = h
+            fd[idx] = (float(tp(jnp.asarray(arms + e))) - float(tp(jnp.asarray(arms - e)))) / (2 * h)
+    assert np.max(np.abs(g - fd)) < 1e-6 * max(1.0, np.max(np.abs(fd))) and np.max(np.abs(fd)) > 1e-3

@@ -233,7 +233,10 @@ class Trainer:
 
     init(key) -> TrainState; train_chunk(state, n) -> (state, metrics of n updates stacked on a
     leading axis); train(key) -> (final state, metrics of num_updates updates); act(params,
-    obs, key, deterministic) -> actions (..., A).
+    obs, key, deterministic) -> actions (..., A). The pieces of one update, for tests and other
+    algorithms: collect(state) -> (Transition stacked (T, E, ...), episode sums, final env
+    state, next key, pool index); advantages(params, value_norm, traj, final env state) ->
+    (GAE advantages, returns), both (T, E, N).
     """
 
     config: MAPPOConfig
@@ -242,6 +245,8 @@ class Trainer:
     train_chunk: Callable
     train: Callable
     act: Callable
+    collect: Callable
+    advantages: Callable
 
 
 def _optimizer(cfg: MAPPOConfig) -> optax.GradientTransformation:
@@ -393,15 +398,27 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         ep["nonfinite_steps"] = jnp.sum(bad)
         return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
-    def update(ts: TrainState, _):
+    bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))
+
+    def collect(ts: TrainState):
+        """One rollout of ``rollout_len`` steps of the batch of envs with the current policy."""
         key, k_pool = jax.random.split(ts.key)
         pool = auto.reset_pool(jax.random.split(k_pool, cfg.num_envs), cfg.reset_pool) if cfg.reset_pool else None
         pool_index = jnp.zeros((cfg.num_envs,), jnp.int32)
-        (params, vn, es, key, _, pool_index), (traj, ep) = jax.lax.scan(
+        (_, _, es, key, _, pool_index), (traj, ep) = jax.lax.scan(
             rollout_step, (ts.params, ts.value_norm, ts.env_state, key, pool, pool_index), None, cfg.rollout_len)
+        return traj, ep, es, key, pool_index
+
+    def advantages(params, vn, traj: Transition, es):
+        """GAE over the rollout: rewards plus truncation bootstraps, cut where ``done``, per-step
+        discounts ``traj.gamma``, bootstrapped from V of the final state."""
         last_v = values(params, vn, es.info["global_state"], es.obs)
-        bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))
-        adv, ret = gae(traj.reward + traj.bootstrap, traj.value, bt(traj.done), bt(traj.gamma), last_v, cfg.gae_lambda)
+        return gae(traj.reward + traj.bootstrap, traj.value, bt(traj.done), bt(traj.gamma), last_v, cfg.gae_lambda)
+
+    def update(ts: TrainState, _):
+        params, vn = ts.params, ts.value_norm
+        traj, ep, es, key, pool_index = collect(ts)
+        adv, ret = advantages(params, vn, traj, es)
         vn = vn.update(ret)
         t, e = cfg.rollout_len, cfg.num_envs
         gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
@@ -441,4 +458,5 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
             return jnp.tanh(mean)
         return nets.sample_squashed(key, mean, log_std)[1]
 
-    return Trainer(config=cfg, env=env, init=init, train_chunk=train_chunk, train=train, act=act)
+    return Trainer(config=cfg, env=env, init=init, train_chunk=train_chunk, train=train, act=act, collect=collect,
+                   advantages=advantages)

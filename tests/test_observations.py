@@ -1,0 +1,86 @@
+"""Observation and global-state content (not only sizes), laid out independently from the
+documented order and compared with the quantities they must carry."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tamarl_jax import topology as topo
+from tamarl_jax.envs import make_env
+from tamarl_jax.envs.observations import node_indices
+from tamarl_jax.envs.scripted import reach_policy
+
+
+def _state_after(env, steps=6):
+    pol = reach_policy(env)
+    step = jax.jit(env.step)
+    s = env.reset(jax.random.PRNGKey(11))
+    for _ in range(steps):
+        s = step(s, pol(s.pipeline_state))
+    return s
+
+
+def _split(vec, sizes):
+    out, i = [], 0
+    for n in sizes:
+        out.append(vec[..., i:i + n])
+        i += n
+    assert i == vec.shape[-1]
+    return out
+
+
+def test_local_observation_carries_target_held_neighbours_id_and_s_topo():
+    env = make_env("simple")
+    s = _state_after(env)
+    ps, p, cfg = s.pipeline_state, env.p, env.cfg
+    n, L, k = env.n_arms, p.length, len(node_indices(p.n_nodes, cfg.obs_nodes))
+    obs = np.asarray(s.obs)
+    (shape, vel, rest, rel_t, assigned, held, rem, phase, obst, nbr, onehot, lk, wr, br, tp, status) = _split(
+        obs, [3 * k, 3 * k, 4 * p.n_sections, 3, 1, 1, 1, 1, 4 * cfg.obs_obstacles, 3 * (n - 1), n, n, 1, 1, 1, 3])
+    x, tip = np.asarray(ps.rod.x), np.asarray(ps.rod.x[:, -1])
+    assign = np.asarray(ps.tasks.assignment)
+    tgt = np.asarray(ps.layout.targets)[np.maximum(assign, 0)]
+    assert (assign >= 0).any()
+    np.testing.assert_allclose(rel_t, np.where((assign >= 0)[:, None], (tgt - tip) / L, 0.0), atol=1e-6)
+    np.testing.assert_array_equal(assigned[:, 0], assign >= 0)
+    np.testing.assert_array_equal(held[:, 0], np.asarray(ps.held))
+    np.testing.assert_allclose(phase[:, 0], (int(ps.t) % cfg.schedule.control_steps) / cfg.schedule.control_steps)
+    np.testing.assert_allclose(shape[:, -3:], (tip - np.asarray(ps.rod.base.position)) / L, atol=1e-6)
+    for j in range(n):
+        others = [(j + d) % n for d in range(1, n)]
+        np.testing.assert_allclose(nbr[j].reshape(-1, 3), (tip[others] - tip[j]) / L, atol=1e-6)
+    np.testing.assert_array_equal(onehot, np.eye(n))
+    ref = topo.topo_features(jnp.asarray(x), ps.braid.length, env.topo_cfg)  # recomputed from the shapes
+    np.testing.assert_allclose(lk, np.asarray(ref.lk), atol=1e-6)
+    np.testing.assert_allclose(wr[:, 0], np.asarray(ref.wr), atol=1e-6)
+    np.testing.assert_allclose(br[:, 0], np.tanh(int(ps.braid.length) / cfg.topology.c1), atol=1e-6)
+    np.testing.assert_allclose(tp[:, 0], float(ps.topo.tp) / (1 + float(ps.topo.tp)), atol=1e-6)
+    np.testing.assert_array_equal(status, np.tile(np.eye(3)[int(ps.topo.status)], (n, 1)))
+    blind = make_env("simple", topology={"aware": False})
+    assert blind.observation_size == env.observation_size - (n + 6)
+
+
+def test_global_state_carries_targets_allocation_held_and_topology():
+    env = make_env("simple")
+    s = _state_after(env)
+    ps, p, cfg = s.pipeline_state, env.p, env.cfg
+    n, K, L, k = env.n_arms, cfg.n_targets, p.length, len(node_indices(p.n_nodes, cfg.obs_nodes))
+    n_obs = ps.layout.obstacles.radius.shape[0]
+    g = np.asarray(s.info["global_state"])
+    (shape, vel, targets, prog, ready, alloc, held, obst, left, phase, lk_u, wr, br, tp, status) = _split(
+        g, [3 * k * n, 3 * k * n, 3 * K, K, K, n * (K + 1), n, 4 * n_obs, 1, 1, n * (n - 1) // 2, n, 1, 1, 3])
+    np.testing.assert_allclose(targets, np.asarray(ps.layout.targets).reshape(-1) / L, atol=1e-6)
+    alloc = alloc.reshape(n, K + 1)
+    assign = np.asarray(ps.tasks.assignment)
+    np.testing.assert_array_equal(alloc.argmax(1), assign + 1)
+    np.testing.assert_array_equal(held, np.asarray(ps.held))
+    np.testing.assert_allclose(left, 1.0 - int(ps.tasks.t) / cfg.schedule.time_window, atol=1e-6)
+    ref = topo.topo_features(ps.rod.x, ps.braid.length, env.topo_cfg)
+    np.testing.assert_allclose(lk_u, np.asarray(ref.lk)[np.triu_indices(n, 1)], atol=1e-6)
+    np.testing.assert_allclose(wr, np.asarray(ref.wr), atol=1e-6)
+    np.testing.assert_array_equal(status, np.eye(3)[int(ps.topo.status)])
+    ob = ps.layout.obstacles
+    obst = obst.reshape(n_obs, 4)
+    act = np.asarray(ob.active)
+    np.testing.assert_allclose(obst[act, :3], np.asarray(ob.center)[act] / L, atol=1e-6)
+    np.testing.assert_array_equal(obst[~act], 0.0)

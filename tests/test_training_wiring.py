@@ -1,0 +1,132 @@
+"""The training loop's wiring, on a scripted stub environment whose statuses, rewards and episode
+ends the test chooses: the per-step discount (eq. 28 for TA-MAPPO, the fixed gamma for MAPPO),
+truncation bootstrapping on truncated steps only, GAE cut at terminal steps, and the clipped
+PPO objective against hand-computed values."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+from flax import struct
+
+from tamarl_jax import topology as topo
+from tamarl_jax.algos import mappo as M
+from tamarl_jax.algos import networks as nets
+
+EP_LEN = 5
+STATUS = np.array([0, 1, 2, 1, 0, 2])  # status of the state at step t of an episode
+
+
+@struct.dataclass
+class _Topo:
+    status: jax.Array
+
+
+@struct.dataclass
+class _PS:
+    t: jax.Array
+    key: jax.Array
+    topo: _Topo
+
+
+class StubEnv:
+    """Two arms, 1-D actions; an episode lasts EP_LEN steps; the state at step t has status
+    STATUS[t]; the reward of the step into t is (t, 10 t) for the two arms; the last step is a
+    truncation (``truncate``) or a terminal state."""
+
+    n_arms, action_size, observation_size, global_state_size = 2, 1, 3, 4
+    topo_cfg = topo.TopoConfig()
+
+    def __init__(self, truncate: bool):
+        self.truncate = truncate
+
+    def _state(self, t, key, reward, done, truncated):
+        tf = jnp.asarray(t, jnp.float32)
+        metrics = {k: jnp.zeros(()) for k in M.EPISODE_KEYS + ("episode_entangle_events",)}
+        info = {"global_state": jnp.stack([tf, tf * tf, 1.0, -tf]), "arm_rewards": reward,
+                "truncated": truncated}
+        return State(pipeline_state=_PS(t=t, key=key, topo=_Topo(status=jnp.asarray(STATUS)[t])),
+                     obs=jnp.stack([jnp.stack([tf, 0.0, 1.0]), jnp.stack([tf, 1.0, 0.0])]), reward=jnp.zeros(()),
+                     done=done, metrics=metrics, info=info)
+
+    def reset(self, key):
+        return self._state(jnp.zeros((), jnp.int32), key, jnp.zeros(2), jnp.zeros(()), jnp.zeros(()))
+
+    def step(self, state, action):
+        t = state.pipeline_state.t + 1
+        done = (t >= EP_LEN).astype(jnp.float32)
+        reward = jnp.stack([t, 10 * t]).astype(jnp.float32)
+        return self._state(t, state.pipeline_state.key, reward, done, done * self.truncate)
+
+
+def _rollout(algo, truncate, time_limit="terminal"):
+    cfg = M.MAPPOConfig.for_algo(algo, num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3,
+                                 time_limit=time_limit)
+    tr = M.make_train(cfg, env=StubEnv(truncate))
+    ts = tr.init(jax.random.PRNGKey(0))
+    traj, _, es, _, _ = jax.jit(tr.collect)(ts)
+    return cfg, tr, ts, traj, es
+
+
+@pytest.mark.parametrize("algo", ["ta_mappo", "mappo"])
+def test_per_step_discount_is_eq28_for_ta_mappo_and_fixed_for_mappo(algo):
+    cfg, _, _, traj, _ = _rollout(algo, truncate=False)
+    t_in_episode = np.arange(12) % EP_LEN  # every env restarts from step 0 after EP_LEN steps
+    status = np.asarray(traj.status)
+    np.testing.assert_array_equal(status, np.repeat(STATUS[t_in_episode][:, None], 2, 1))
+    expect = np.array([0.99, 0.95, 0.90])[status] if algo == "ta_mappo" else np.full(status.shape, 0.99)
+    np.testing.assert_allclose(np.asarray(traj.gamma), expect, rtol=1e-6)  # control_steps 1: per step
+    np.testing.assert_array_equal(np.asarray(traj.done)[:, 0], (t_in_episode == EP_LEN - 1).astype(np.float32))
+    reward = np.asarray(traj.reward)  # (T, E, N): the reward of the step from t into t + 1
+    np.testing.assert_allclose(reward[:, 0, 0], t_in_episode + 1.0)
+    np.testing.assert_allclose(reward[:, 1, 1], 10 * (t_in_episode + 1.0))
+
+
+def test_bootstrap_only_on_truncated_steps_and_only_in_bootstrap_mode():
+    _, _, _, terminal, _ = _rollout("ta_mappo", truncate=False, time_limit="bootstrap")
+    np.testing.assert_array_equal(np.asarray(terminal.bootstrap), 0.0)
+    _, _, _, truncated, _ = _rollout("ta_mappo", truncate=True, time_limit="bootstrap")
+    boot = np.asarray(truncated.bootstrap)
+    end = (np.arange(12) % EP_LEN) == EP_LEN - 1
+    assert np.all(np.abs(boot[end]) > 1e-6) and np.all(boot[~end] == 0.0)
+    _, _, _, ignored, _ = _rollout("ta_mappo", truncate=True, time_limit="terminal")
+    np.testing.assert_array_equal(np.asarray(ignored.bootstrap), 0.0)
+
+
+def test_gae_is_cut_at_terminal_steps():
+    """Rewards after an episode's last step do not change the advantages up to it, and the
+    advantage of the last step is its one-step error r - V(s) (no bootstrap from the next
+    episode)."""
+    _, tr, ts, traj, es = _rollout("ta_mappo", truncate=False)
+    adv, _ = tr.advantages(ts.params, ts.value_norm, traj, es)
+    later = traj.replace(reward=traj.reward.at[EP_LEN:].add(1000.0))
+    adv2, _ = tr.advantages(ts.params, ts.value_norm, later, es)
+    np.testing.assert_allclose(np.asarray(adv)[:EP_LEN], np.asarray(adv2)[:EP_LEN], rtol=1e-6, atol=1e-5)
+    assert not np.allclose(np.asarray(adv)[EP_LEN:], np.asarray(adv2)[EP_LEN:])
+    last = EP_LEN - 1
+    np.testing.assert_allclose(np.asarray(adv)[last], np.asarray(traj.reward - traj.value)[last], rtol=1e-5, atol=1e-5)
+
+
+def test_clipped_policy_loss_matches_hand_computed_values():
+    """Ratios 0.5, 1.05 and 1.5 with advantages +1 and -1 (clip 0.1): the objective is the mean
+    of min(r A, clip(r) A) = 0.5, 1.05, 1.1 (A = +1) and -0.9, -1.05, -1.5 (A = -1); the
+    advantages are normalised per minibatch, which leaves +-1 (mean 0, std 1) as they are."""
+    cfg = M.MAPPOConfig.for_algo("mappo", hidden=(8,), clip_eps=0.1, vf_coef=0.0, ent_coef=0.0)
+    actor, critic = nets.Actor(1, hidden=(8,), init_log_std=-0.5), nets.Critic(hidden=(8,))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (6, 3))
+    gs = jnp.zeros((6, 4))
+    params = {"actor": actor.init(jax.random.PRNGKey(2), obs), "critic": critic.init(jax.random.PRNGKey(3), gs, obs)}
+    u = jax.random.normal(jax.random.PRNGKey(4), (6, 1))
+    mean, log_std = actor.apply(params["actor"], obs)
+    logp_new = nets.squashed_log_prob(mean, log_std, u)
+    ratio = jnp.array([0.5, 1.05, 1.5, 0.5, 1.05, 1.5])
+    adv = jnp.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0])
+    batch = M.Batch(obs=obs, global_state=gs, u=u, log_prob=logp_new - jnp.log(ratio), value_raw=jnp.zeros(6),
+                    advantage=adv, target=jnp.zeros(6), status=jnp.zeros(6, jnp.int32))
+    from tamarl_jax.algos.value_norm import ValueNorm
+
+    _, info = M.ppo_loss(params, cfg, actor, critic, ValueNorm.init(0.999), batch)
+    expect = -np.mean([0.5, 1.05, 1.1, -0.9, -1.05, -1.5])
+    np.testing.assert_allclose(float(info["pg_loss"]), expect, rtol=1e-5)
+    np.testing.assert_allclose(float(info["clip_frac"]), 4 / 6)
