@@ -4,6 +4,7 @@ documented order and compared with the quantities they must carry."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from tamarl_jax import topology as topo
 from tamarl_jax.envs import make_env
@@ -20,6 +21,12 @@ def _state_after(env, steps=6):
     return s
 
 
+@pytest.fixture(scope="module")
+def stepped():
+    env = make_env("simple")
+    return env, _state_after(env)
+
+
 def _split(vec, sizes):
     out, i = [], 0
     for n in sizes:
@@ -29,9 +36,8 @@ def _split(vec, sizes):
     return out
 
 
-def test_local_observation_carries_target_held_neighbours_id_and_s_topo():
-    env = make_env("simple")
-    s = _state_after(env)
+def test_local_observation_carries_target_held_neighbours_id_and_s_topo(stepped):
+    env, s = stepped
     ps, p, cfg = s.pipeline_state, env.p, env.cfg
     n, L, k = env.n_arms, p.length, len(node_indices(p.n_nodes, cfg.obs_nodes))
     obs = np.asarray(s.obs)
@@ -60,9 +66,8 @@ def test_local_observation_carries_target_held_neighbours_id_and_s_topo():
     assert blind.observation_size == env.observation_size - (n + 6)
 
 
-def test_global_state_carries_targets_allocation_held_and_topology():
-    env = make_env("simple")
-    s = _state_after(env)
+def test_global_state_carries_targets_allocation_held_and_topology(stepped):
+    env, s = stepped
     ps, p, cfg = s.pipeline_state, env.p, env.cfg
     n, K, L, k = env.n_arms, cfg.n_targets, p.length, len(node_indices(p.n_nodes, cfg.obs_nodes))
     n_obs = ps.layout.obstacles.radius.shape[0]

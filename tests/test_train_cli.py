@@ -43,39 +43,33 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
 
 
 def test_resume_reproduces_uninterrupted_run(tmp_path):
+    """One run cut by its wall-clock budget at a chunk boundary, then resumed, ends with the same
+    state, metrics and evaluation as the uninterrupted run; resuming with another config fails."""
     mcfg, rcfg = load_config(TINY)
     rcfg = dataclasses.replace(rcfg, eval_every=0, gif=False)
     quiet = lambda s: None
     straight = run_training(mcfg, rcfg, str(tmp_path / "a"), log=quiet)
-    half = dataclasses.replace(mcfg, num_updates=mcfg.num_updates // 2)
-    run_training(half, rcfg, str(tmp_path / "b"), log=quiet)
-    assert ckpt.latest_step(str(tmp_path / "b" / "checkpoints")) == 2
-    resumed = run_training(mcfg, rcfg, str(tmp_path / "b"), resume=True, log=quiet)
-    like = jax.eval_shape(build(mcfg).init, seed_keys(rcfg))
-    sa, _, step_a = ckpt.restore(str(tmp_path / "a" / "checkpoints"), like)
-    sb, _, step_b = ckpt.restore(str(tmp_path / "b" / "checkpoints"), like)
-    assert step_a == step_b == 4
-    assert_trees_equal(sa, sb)
-    assert straight["final_eval"] == resumed["final_eval"]
-    rows = lambda d: list(csv.DictReader(open(tmp_path / d / "metrics.csv")))
-    ra, rb = rows("a"), rows("b")
-    assert len(ra) == len(rb) == 4 * rcfg.seeds
-    assert [r["loss"] for r in ra] == [r["loss"] for r in rb]
-    other = dataclasses.replace(mcfg, clip_eps=0.2)
-    with pytest.raises(ValueError, match="different config"):
-        run_training(other, rcfg, str(tmp_path / "b"), resume=True, log=quiet)
-
-    # A wall-clock budget stops at a chunk boundary; --resume then finishes the same run.
     ticks = iter(range(0, 10**6, 100))
     clock = lambda: float(next(ticks))  # each reading 100 s later: the budget of 250 s allows one chunk
     budget = dataclasses.replace(rcfg, max_wall_s=250.0)
     cut = run_training(mcfg, budget, str(tmp_path / "c"), log=quiet, clock=clock)
     assert cut["updates"] == rcfg.chunk_updates == 2 and cut["updates_planned"] == 4
     assert "max_wall_s" in cut["stopped_early"] and straight["stopped_early"] is None
+    assert ckpt.latest_step(str(tmp_path / "c" / "checkpoints")) == 2
+    other = dataclasses.replace(mcfg, clip_eps=0.2)
+    with pytest.raises(ValueError, match="different config"):
+        run_training(other, rcfg, str(tmp_path / "c"), resume=True, log=quiet)
     done = run_training(mcfg, rcfg, str(tmp_path / "c"), resume=True, log=quiet)
-    sc, _, _ = ckpt.restore(str(tmp_path / "c" / "checkpoints"), like)
+    like = jax.eval_shape(build(mcfg).init, seed_keys(rcfg))
+    sa, _, step_a = ckpt.restore(str(tmp_path / "a" / "checkpoints"), like)
+    sc, _, step_c = ckpt.restore(str(tmp_path / "c" / "checkpoints"), like)
+    assert step_a == step_c == 4
     assert_trees_equal(sa, sc)
     assert done["final_eval"] == straight["final_eval"]
+    rows = lambda d: list(csv.DictReader(open(tmp_path / d / "metrics.csv")))
+    ra, rc = rows("a"), rows("c")
+    assert len(ra) == len(rc) == 4 * rcfg.seeds
+    assert [r["loss"] for r in ra] == [r["loss"] for r in rc]
 
 
 def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
