@@ -105,3 +105,39 @@ def test_metrics_count_constraint_violations():
     _, m2 = physics.advance(p, bent, bent.rest, physics.Obstacles.empty(1),
                             physics.Workspace(lo=-jnp.ones(3) * 5, hi=jnp.ones(3) * 5), p.n_substeps * 10)
     assert int(m2.c3_curvature_violations) > 0 and float(m2.c3_max_curvature) > p.kappa_max
+
+
+def test_violation_counts_are_exact_on_a_constructed_state():
+    """``measure`` on hand-made inputs: a straight 0.5 m arm of 21 nodes (2.5 cm apart) hanging
+    through an active sphere at z = -0.25 (radius 1 cm; with the 2 cm arm radius the nodes at
+    -0.225, -0.25, -0.275 violate: 3), an inactive sphere on the arm (0), a floor at z = -0.3
+    (nodes -0.325 ... -0.5: 8), curvature above kappa_max at 3 Voronoi points, torsion above
+    tau_max at 2, and a second arm 0.65 m long (> length_max 0.6: 1)."""
+    from tamarl_jax.physics.metrics import measure
+
+    p = physics.RodParams(n_arms=2)
+    m_nodes = 21
+    z = -np.linspace(0.0, 0.5, m_nodes)
+    x = np.zeros((2, m_nodes, 3))
+    x[:, :, 2] = z
+    x[1, :, 0] = 1.0
+    obst = physics.Obstacles(center=jnp.array([[0.0, 0.0, -0.25], [0.0, 0.0, -0.1]]), radius=jnp.array([0.01, 0.01]),
+                             active=jnp.array([True, False]))
+    ws = physics.Workspace(lo=jnp.array([-5.0, -5.0, -0.3]), hi=jnp.array([5.0, 5.0, 0.01]))
+    kappa = np.zeros((2, m_nodes - 1, 3))
+    kappa[0, [3, 7, 11], 0] = 1.5 * p.kappa_max
+    kappa[0, 5, 0] = 0.99 * p.kappa_max
+    kappa[1, [2, 4], 2] = -1.2 * p.tau_max
+    lengths = np.full((2, m_nodes - 1), 0.025)
+    lengths[1] = 0.65 / (m_nodes - 1)
+    sub = {k: jnp.zeros(()) for k in ("max_speed", "limited_count", "limited_amount", "command_limited",
+                                      "min_arm_gap", "min_obstacle_gap", "max_contact_force", "overflow")}
+    m = measure(p, jnp.asarray(x), jnp.zeros((2, m_nodes, 3)), jnp.asarray(kappa), jnp.asarray(lengths),
+                jnp.asarray(x[:, 0]), obst, ws, sub)
+    assert int(m.c1_obstacle_violations) == 3
+    assert int(m.c1_workspace_violations) == 2 * 8
+    assert int(m.c1_violations) == 3 + 16
+    assert int(m.c3_curvature_violations) == 3 and abs(float(m.c3_max_curvature) - 1.5 * p.kappa_max) < 1e-4
+    assert int(m.c3_torsion_violations) == 2 and abs(float(m.c3_max_torsion) - 1.2 * p.tau_max) < 1e-4
+    assert int(m.c3_length_violations) == 1 and abs(float(m.c3_max_arc_length) - 0.65) < 1e-5
+    assert not bool(m.nan) and not bool(m.blowup)
