@@ -18,14 +18,14 @@ SETTINGS = settings(max_examples=40, deadline=None, derandomize=True, database=N
 
 def _inputs(**over):
     """Three arms: arm 0 approaches its target (10 -> 6 cm), arm 1 drifts away (8 -> 9 cm) but
-    does a schedule step of work and finishes its process, arm 2 is idle; arms 1 and 2 are
-    wrapped (|Lk| 0.6), arms 0 and 1 touch (0.3)."""
-    lk = np.array([[0.0, 0.3, 0.1], [0.3, 0.0, 0.6], [0.1, 0.6, 0.0]], np.float32)
+    does a schedule step of work and finishes its process (which also ends its task), arm 2 is
+    idle; arms 1 and 2 are wrapped (|Lk| 0.6), arm 0 stays inside the dead zone (0.2, 0.1)."""
+    lk = np.array([[0.0, 0.2, 0.1], [0.2, 0.0, 0.6], [0.1, 0.6, 0.0]], np.float32)
     kw = dict(topology_reward=True, a3=5.0, lk_safe=0.25, tol=0.05, n_arms=3,
               assigned=jnp.array([True, True, False]), d_prev=jnp.array([0.10, 0.08, 0.0]),
               d_now=jnp.array([0.06, 0.09, 0.0]), work_done_arm=jnp.array([False, True, False]),
               finished_arm=jnp.array([False, True, False]), unsafe_frac=jnp.array([0.0, 0.25, 0.1]),
-              n_proc_done=jnp.array(1), n_task_done=jnp.array(0), work_total=jnp.array(2),
+              n_proc_done=jnp.array(1), n_task_done=jnp.array(1), work_total=jnp.array(2),
               lk=jnp.asarray(lk), pairs=jnp.asarray(np.abs(lk) >= 0.5), tp=jnp.array(1.7),
               idle=jnp.array([False, False, True]))
     kw.update(over)
@@ -40,14 +40,14 @@ def test_every_term_has_its_hand_computed_value():
     np.testing.assert_allclose(r.precision, [math.exp(-1.44), math.exp(-3.24), 0.0], rtol=1e-6)
     np.testing.assert_allclose(r.safety, [0.0, -0.25, -0.1])
     np.testing.assert_allclose(r.collab, [1 / 3] * 3, rtol=1e-6)
-    np.testing.assert_allclose(r.topo_local, [0.05, 5.35, 5.35], rtol=1e-6)  # dead zone 0.25, a3 = 5
-    np.testing.assert_allclose([r.task, r.throughput, r.topo, r.balance], [1.0, 2 / 3, 1.7, -1 / 3], rtol=1e-6)
+    np.testing.assert_allclose(r.topo_local, [0.0, 5.35, 5.35], rtol=1e-6)  # dead zone 0.25, a3 = 5
+    np.testing.assert_allclose([r.task, r.throughput, r.topo, r.balance], [2.0, 2 / 3, 1.7, -1 / 3], rtol=1e-6)
     base = np.array([0.8 + 0.5 * math.exp(-1.44) + 0.2 / 3,
                      0.8 + 2.0 + 0.5 * math.exp(-3.24) - 0.125 + 0.2 / 3,
                      -0.05 + 0.2 / 3])
-    np.testing.assert_allclose(r.arm_eval, base - 0.5 * np.array([0.05, 5.35, 5.35]), rtol=1e-5)
+    np.testing.assert_allclose(r.arm_eval, base - 0.5 * np.array([0.0, 5.35, 5.35]), rtol=1e-5)
     np.testing.assert_allclose(r.arm, r.arm_eval)
-    sched = 1.0 + 0.1 * 2 / 3 + 0.1 * (-1 / 3) - 0.5 * 1.7
+    sched = 2.0 + 0.1 * 2 / 3 + 0.1 * (-1 / 3) - 0.5 * 1.7
     np.testing.assert_allclose([r.scheduler, r.scheduler_eval], [sched, sched], rtol=1e-5)
 
 
