@@ -9,22 +9,12 @@ import pytest
 from tamarl_jax import topology as topo
 from tamarl_jax.envs import make_env
 from tamarl_jax.envs.observations import node_indices
-from tamarl_jax.envs.scripted import reach_policy
-
-
-def _state_after(env, steps=6):
-    pol = reach_policy(env)
-    step = jax.jit(env.step)
-    s = env.reset(jax.random.PRNGKey(11))
-    for _ in range(steps):
-        s = step(s, pol(s.pipeline_state))
-    return s
 
 
 @pytest.fixture(scope="module")
-def stepped():
-    env = make_env("simple")
-    return env, _state_after(env)
+def stepped(simple_reach_states):
+    env, states, _ = simple_reach_states
+    return env, states[6]
 
 
 def _split(vec, sizes):

@@ -8,10 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from tamarl_jax.envs import make_env
 from tamarl_jax.envs.config import RewardConfig
 from tamarl_jax.envs.rewards import compute
-from tamarl_jax.envs.scripted import reach_policy
 
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True, database=None)
 
@@ -76,20 +74,15 @@ def test_approaching_the_target_is_rewarded_and_moving_away_is_not(d_prev, step)
     assert float(closer.local[2]) == 0.0  # unassigned arm
 
 
-def test_env_progress_reward_is_the_measured_approach():
+def test_env_progress_reward_is_the_measured_approach(simple_reach_states):
     """In the environment, off schedule boundaries, each assigned arm's R_local equals its
     measured tip-target approach over the step divided by the tolerance, and the reach
     controller's first steps towards the targets earn a positive total."""
-    env = make_env("simple", target_cross=0.0)
-    pol = reach_policy(env)
+    env, states, _ = simple_reach_states
     tol = env.cfg.target_tolerance
-    step = jax.jit(env.step)
-    s = env.reset(jax.random.PRNGKey(3))
-    total = 0.0
-    for _ in range(7):
-        ps = s.pipeline_state
-        s2 = step(s, pol(ps))
-        ps2 = s2.pipeline_state
+    total, checked = 0.0, 0
+    for s, s2 in zip(states[:-1], states[1:]):
+        ps, ps2 = s.pipeline_state, s2.pipeline_state
         if int(ps2.t) % env.cfg.schedule.control_steps:
             assign = np.asarray(ps.tasks.assignment)
             tgt = np.asarray(ps.layout.targets)[np.maximum(assign, 0)]
@@ -97,5 +90,5 @@ def test_env_progress_reward_is_the_measured_approach():
             expect = np.where(assign >= 0, (np.asarray(ps.dist) - d_now) / tol, 0.0)
             np.testing.assert_allclose(float(s2.metrics["r_local"]), expect.mean(), rtol=1e-4, atol=1e-5)
             total += float(expect.sum())
-        s = s2
-    assert total > 0
+            checked += 1
+    assert checked >= 4 and total > 0

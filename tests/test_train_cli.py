@@ -132,31 +132,31 @@ def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-def test_scripted_baseline_evaluation_matches_a_direct_rollout(tmp_path):
+def test_scripted_baseline_evaluation_matches_a_direct_rollout(simple_reach_states):
     """``evaluate_scripted`` reports, per layout, the metrics of the first done step of the same
     policy rolled out directly from ``reset_to`` on the evaluation layouts; the CLI's baseline
-    names are the module's."""
-    import jax.numpy as jnp
-
+    names are the module's and select the scheduler rule."""
     from tamarl_jax import cli
-    from tamarl_jax.envs import eval_layouts, make_env
+    from tamarl_jax.envs import eval_layouts
     from tamarl_jax.envs import scripted
     from tamarl_jax.train.evaluate import evaluate_scripted
 
     assert cli.BASELINES == scripted.BASELINES
-    env, pol = scripted.make_baseline("no_cross", "simple", schedule={"time_window": 6})
-    assert env.cfg.schedule.rule == "no_cross"
+    for name in scripted.BASELINES:
+        env_b, _ = scripted.make_baseline(name, "simple")
+        assert env_b.cfg.schedule.rule == ("nearest" if name == "reach" else name)
+    with pytest.raises(ValueError, match="policy must be one of"):
+        scripted.make_baseline("rrt", "simple")
+    env, _, step = simple_reach_states
+    pol = scripted.reach_policy(env)
     got = evaluate_scripted(env, pol, 2, seed=3)
     lay = eval_layouts(env, 2, 3)
     keys = jax.random.split(jax.random.PRNGKey(4), 2)
     for i in range(2):
         s = env.reset_to(jax.tree.map(lambda x: x[i], lay), keys[i])
-        step = jax.jit(env.step)
         for _ in range(env.max_episode_steps):
             s = step(s, pol(s.pipeline_state))
             if float(s.done) > 0:
                 break
         for k in ("completion_rate", "episode_entangle_events", "idle_rate", "episode_return_eval"):
             np.testing.assert_allclose(np.asarray(got[k])[0, i], np.asarray(s.metrics[k]), rtol=1e-5, atol=1e-6)
-    with pytest.raises(ValueError, match="policy must be one of"):
-        scripted.make_baseline("rrt", "simple")

@@ -46,9 +46,10 @@ def _episode_fn(env, act, layouts, keys):
     return episode
 
 
-def make_evaluator(trainer, n_episodes: int, seed: int):
+def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
     """jitted f(params batched over seeds) -> (metrics {key: (S, n_episodes)}, stacked
-    pipeline states (T, ...) of seed 0 on layout 0). Each episode runs the mean action
+    pipeline states (T, ...) of seed 0 on layout 0, or None without ``with_traj``: that
+    episode is then neither compiled nor run a second time). Each episode runs the mean action
     tanh(mu) from ``env.reset_to(layout_i)`` for ``max_episode_steps`` steps; its metrics are
     those of the step where ``done`` first became 1, plus ``reward_<term>``: each eq. 26 term's
     signed, weighted contribution to ``episode_return_eval`` (mean over arms, summed over the
@@ -60,11 +61,24 @@ def make_evaluator(trainer, n_episodes: int, seed: int):
 
     def evaluate(params_b):
         per_seed = jax.vmap(lambda p: jax.vmap(lambda l, k: episode(p, l, k)[0])(layouts, keys))(params_b)
+        if not with_traj:
+            return per_seed, None
         p0 = jax.tree.map(lambda x: x[0], params_b)
         l0 = jax.tree.map(lambda x: x[0], layouts)
         return per_seed, episode(p0, l0, keys[0])[1]
 
     return jax.jit(evaluate)
+
+
+def make_trajectory(trainer, n_episodes: int, seed: int):
+    """jitted f(params batched over seeds) -> stacked pipeline states (T, ...) of seed 0's policy
+    on evaluation layout 0 (the episode ``make_evaluator`` scores first), for rollout videos."""
+    env = trainer.env
+    layouts = eval_layouts(env, n_episodes, seed)
+    keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
+    episode = _episode_fn(env, lambda params, s: trainer.act(params, s.obs), layouts, keys)
+    l0 = jax.tree.map(lambda x: x[0], layouts)
+    return jax.jit(lambda params_b: episode(jax.tree.map(lambda x: x[0], params_b), l0, keys[0])[1])
 
 
 def evaluate_scripted(env, policy, n_episodes: int, seed: int) -> dict:

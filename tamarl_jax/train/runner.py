@@ -17,7 +17,7 @@ from tamarl_jax.algos.mappo import MAPPOConfig, Trainer, make_train
 from tamarl_jax.train import checkpoint as ckpt
 from tamarl_jax.train import plots
 from tamarl_jax.train.config import RunConfig, TrainConfigError, from_dict, to_dict
-from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, summarize, unstack
+from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, make_trajectory, summarize, unstack
 
 LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return_eval", "completion_rate",
             "episode_entangled", "idle_rate", "step_reward", "loss", "pg_loss", "value_loss", "entropy", "approx_kl",
@@ -61,10 +61,12 @@ def build(mcfg: MAPPOConfig) -> Built:
     return _BUILT[k]
 
 
-def evaluator(mcfg: MAPPOConfig, n_episodes: int, seed: int) -> Callable:
-    k = (_key(mcfg), n_episodes, seed)
+def evaluator(mcfg: MAPPOConfig, n_episodes: int, seed: int, trajectory: bool = False) -> Callable:
+    """The compiled-once evaluation of ``mcfg`` (``trajectory``: the rollout-video episode instead)."""
+    k = (_key(mcfg), n_episodes, seed, trajectory)
     if k not in _EVALUATORS:
-        _EVALUATORS[k] = make_evaluator(build(mcfg).trainer, n_episodes, seed)
+        t = build(mcfg).trainer
+        _EVALUATORS[k] = make_trajectory(t, n_episodes, seed) if trajectory else make_evaluator(t, n_episodes, seed, False)
     return _EVALUATORS[k]
 
 
@@ -90,9 +92,11 @@ def _nanmean(xs) -> float:
     return float(np.mean(xs)) if xs else float("nan")
 
 
-def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int):
-    """(summary over seeds, stacked states of seed 0 on layout 0) of one evaluation."""
-    per_seed, traj = evaluator(mcfg, n_episodes, seed)(params_b)
+def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int, with_traj: bool = False):
+    """(summary over seeds, stacked states of seed 0 on layout 0 or None without ``with_traj``)
+    of one evaluation."""
+    per_seed, _ = evaluator(mcfg, n_episodes, seed)(params_b)
+    traj = evaluator(mcfg, n_episodes, seed, trajectory=True)(params_b) if with_traj else None
     return summarize(jax.device_get(per_seed)), traj
 
 
@@ -155,7 +159,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
         ckpt.save(mgr, done_updates, state, {"config": cfg_dict, "update": done_updates, "history": history,
                                              "evals": evals, "wall_s": wall})
     train_wall = wall_before + clock() - t0
-    summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
+    summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed, with_traj=rcfg.gif)
     evals = [e for e in evals if e["update"] != done_updates]
     evals.append({"update": done_updates, "env_steps": int(np.asarray(state.env_steps)[0]), **summ})
     log(f"final eval ({rcfg.eval_episodes} layouts, seed {rcfg.eval_seed}): "
