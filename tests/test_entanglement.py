@@ -25,14 +25,14 @@ def status_of(arms, br=0):
 @SETTINGS
 @given(st.lists(st.floats(-1.0, 1.0), min_size=12, max_size=12))
 def test_two_straight_segments_never_entangle(c):
-    """Any two straight arms (random end points): |Lk| < 1/2, so never ENTANGLED."""
+    """Any two straight arms (random end points) are never ENTANGLED: |Lk| < 1/2 for two straight
+    segments (tests/test_gauss.py), whatever their discretisation."""
     c = np.asarray(c).reshape(4, 3)
     a = np.linspace(c[0], c[1], 9)
     b = np.linspace(c[2], c[3], 9)
-    if np.min(np.linalg.norm(a[:, None] - b[None], axis=-1)) < 1e-2:
-        return  # (nearly) intersecting: Lk is undefined there
-    lk = float(T.linking_number(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)))
-    assert abs(lk) < 0.5
+    sa, sb = np.linspace(c[0], c[1], 201), np.linspace(c[2], c[3], 201)
+    if np.min(np.linalg.norm(sa[:, None] - sb[None], axis=-1)) < 2e-2:
+        return  # (nearly) intersecting segments: Lk jumps by 1 there and is undefined
     assert status_of([a, b]) != T.ENTANGLED
 
 

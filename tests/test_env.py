@@ -287,7 +287,7 @@ def test_reset_pool_restarts_done_envs_from_its_entries_in_order():
 
     used = []
     for _ in range(6):
-        before, nxt, s, new_idx = s, *step(s, idx)
+        nxt, s, new_idx = step(s, idx)
         done = np.asarray(nxt.done) > 0
         for e in range(2):
             if done[e]:

@@ -1,7 +1,6 @@
 """Observation and global-state content (not only sizes), laid out independently from the
 documented order and compared with the quantities they must carry."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -3,7 +3,6 @@ weights, the topology switch, and the sign of the progress term, in the function
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from hypothesis import given, settings, strategies as st

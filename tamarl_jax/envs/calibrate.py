@@ -2,7 +2,8 @@
 and, for candidate (tp_warning, c1), the SAFE share of a non-tangling controller's steps and the
 lead time by which WARNING precedes each entanglement event of a tangling controller.
 
-The status of a step is ENTANGLED when some pair has |Lk| >= lk_entangled, else WARNING when
+The status of a step is ENTANGLED when some pair is entangled (|Lk| >= lk_entangled, held until
+it drops below lk_release), else WARNING when
 TP = max|Lk| + tanh(|Br| / c1) >= tp_warning, else SAFE (topology.risk). The lead time of an event
 (a step that is ENTANGLED after one that is not) is the length, in seconds, of the run of WARNING
 steps right before it (0 when the step before was SAFE).
@@ -17,10 +18,10 @@ import argparse
 import json
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from tamarl_jax.envs.arms_env import eval_layouts
+from tamarl_jax.envs.metrics import entangle_onsets
 from tamarl_jax.envs.scripted import make_baseline
 
 
@@ -58,7 +59,7 @@ def lead_times(tr: dict, tp_warning: float, c1: float, dt: float) -> np.ndarray:
     out = []
     for e in range(tr["ent"].shape[0]):
         ent, w, valid = tr["ent"][e], warn[e], tr["valid"][e]
-        for t in np.nonzero(ent & valid & ~np.concatenate([[False], ent[:-1]]))[0]:
+        for t in np.nonzero(np.asarray(entangle_onsets(ent)) & valid)[0]:
             k = t
             while k > 0 and w[k - 1] and not ent[k - 1]:
                 k -= 1
