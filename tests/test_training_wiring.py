@@ -130,3 +130,31 @@ def test_clipped_policy_loss_matches_hand_computed_values():
     expect = -np.mean([0.5, 1.05, 1.1, -0.9, -1.05, -1.5])
     np.testing.assert_allclose(float(info["pg_loss"]), expect, rtol=1e-5)
     np.testing.assert_allclose(float(info["clip_frac"]), 4 / 6)
+
+
+def test_input_moments_are_those_of_every_input_seen_used_by_the_policy_and_not_trained():
+    """obs_norm: the moments start as those of the first observations, after one update they
+    are those of the first observations and the rollout's (numpy over the stub's known inputs),
+    the rollout's log-probabilities are the policy's on the normalised inputs, and the optimiser
+    does not touch the moments."""
+    cfg, tr, ts, traj, es = _rollout("mappo", truncate=False)
+    first = np.asarray(ts.env_state.obs).reshape(-1, 3)
+    st0 = ts.params["obs_norm"]["obs"]
+    np.testing.assert_allclose(np.asarray(st0.mean), first.mean(0), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(st0.var), first.var(0), atol=1e-6)
+    mean, log_std = nets.Actor(1, hidden=(8,), init_log_std=cfg.init_log_std).apply(
+        ts.params["actor"], st0.normalize(traj.obs))
+    np.testing.assert_allclose(np.asarray(traj.log_prob), np.asarray(nets.squashed_log_prob(mean, log_std, traj.u)),
+                               rtol=1e-5, atol=1e-5)
+    ts1, _ = jax.jit(lambda s: tr.train_chunk(s, 1))(ts)
+    seen = np.concatenate([first, np.asarray(traj.obs).reshape(-1, 3)])
+    st1 = ts1.params["obs_norm"]
+    np.testing.assert_allclose(float(st1["obs"].count), len(seen))
+    np.testing.assert_allclose(np.asarray(st1["obs"].mean), seen.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(st1["obs"].var), seen.var(0), rtol=1e-5, atol=1e-6)
+    gs_seen = np.concatenate([np.asarray(ts.env_state.info["global_state"]),
+                              np.asarray(traj.global_state).reshape(-1, 4)])
+    np.testing.assert_allclose(np.asarray(st1["global_state"].mean), gs_seen.mean(0), rtol=1e-5, atol=1e-6)
+    assert "obs_norm" not in str(jax.tree_util.tree_structure(ts1.opt_state))
+    assert not np.allclose(np.asarray(ts1.params["actor"]["params"]["Dense_0"]["kernel"]),
+                           np.asarray(ts.params["actor"]["params"]["Dense_0"]["kernel"]))

@@ -38,6 +38,7 @@ from flax import struct
 
 from tamarl_jax.algos import networks as nets
 from tamarl_jax.algos.gae import gae
+from tamarl_jax.algos.obs_norm import RunningMoments
 from tamarl_jax.algos.value_norm import ValueNorm
 from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper
 from tamarl_jax.topology import dynamic_discount
@@ -65,6 +66,12 @@ class MAPPOConfig:
     value_clip: clip range of the value update in normalised units (0 disables). max_grad_norm:
     global gradient-norm clip. hidden: MLP widths of actor and critic. init_log_std: initial
     policy log standard deviation. value_norm_beta: decay of the ValueNorm moments.
+    obs_norm: normalise the actor's and the critic's inputs by running moments
+    (``obs_norm.RunningMoments``, kept in ``params["obs_norm"]`` so that evaluation and
+    checkpoints carry them; not trained), initialised from the first observations and updated
+    after each PPO update with the rollout's inputs; obs_norm_std_min: the smallest standard
+    deviation divided by. lr_schedule: "constant" or "linear" (annealed to 0 over the planned
+    num_updates, PureJaxRL's anneal_lr).
     discount_per_schedule_step: ``gamma`` and the eq. 28 discounts are per schedule step (the
     paper's time unit), applied per control step as gamma^(1 / control_steps); False applies
     them per control step as they are. time_limit: "terminal" (the window end is a terminal state;
@@ -99,6 +106,9 @@ class MAPPOConfig:
     hidden: tuple = (128, 128)
     init_log_std: float = -0.5
     value_norm_beta: float = 0.999
+    obs_norm: bool = True
+    obs_norm_std_min: float = 0.05
+    lr_schedule: str = "constant"
     discount_per_schedule_step: bool = True
     time_limit: str = "terminal"
     reset_pool: int = 1
@@ -124,6 +134,9 @@ class MAPPOConfig:
 
         need(self.algo in ALGOS, "algo", f"one of {sorted(ALGOS)}")
         need(self.time_limit in ("terminal", "bootstrap"), "time_limit", "'terminal' or 'bootstrap'")
+        need(self.lr_schedule in ("constant", "linear"), "lr_schedule", "'constant' or 'linear'")
+        need(isinstance(self.obs_norm, bool), "obs_norm", "true or false")
+        need(is_num(self.obs_norm_std_min) and 0 < self.obs_norm_std_min <= 1, "obs_norm_std_min", "in (0, 1]")
         need(isinstance(self.scenario, str) and bool(self.scenario), "scenario", "a scenario name or YAML path")
         need(isinstance(self.env_overrides, dict), "env_overrides", "a mapping of env config overrides")
         for f in ("topology_state", "topology_reward", "dynamic_discount", "discount_per_schedule_step"):
@@ -249,8 +262,21 @@ class Trainer:
     advantages: Callable
 
 
-def _optimizer(cfg: MAPPOConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr, eps=1e-5))
+def _optimizer(cfg: MAPPOConfig, n_minibatches: int = 1) -> optax.GradientTransformation:
+    """Adam after global-norm clipping; with ``lr_schedule = "linear"`` the rate falls linearly
+    to 0 over the planned num_updates * epochs * n_minibatches steps."""
+    lr = cfg.lr
+    if cfg.lr_schedule == "linear":
+        lr = optax.linear_schedule(cfg.lr, 0.0, cfg.num_updates * cfg.epochs * n_minibatches)
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=1e-5))
+
+
+STATS_KEY = "obs_norm"
+
+
+def trainable(params: dict) -> dict:
+    """The optimised part of ``params`` (everything but the input-normalisation moments)."""
+    return {k: v for k, v in params.items() if k != STATS_KEY}
 
 
 def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, vn: ValueNorm,
@@ -270,7 +296,7 @@ def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Cri
         v_clipped = v_old + jnp.clip(v - v_old, -cfg.value_clip, cfg.value_clip)
         v_err = jnp.maximum(v_err, jnp.square(v_clipped - tgt))
     v_loss = 0.5 * jnp.mean(v_err)
-    ent = jnp.mean(nets.base_entropy(mean, log_std))
+    ent = jnp.mean(nets.squashed_entropy(mean, log_std, mb.u))
     total = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
     aux = jnp.zeros(())
     if aux_loss is not None:
@@ -289,6 +315,8 @@ def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: opt
     batch's targets."""
     b = batch.u.shape[0]
     n_mb = b // cfg.minibatch_size
+    stats = params.get(STATS_KEY)
+    params = trainable(params)
 
     def mb_step(carry, mb):
         p, o = carry
@@ -303,6 +331,8 @@ def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: opt
         return jax.lax.scan(mb_step, carry, mbs)
 
     (params, opt_state), info = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, cfg.epochs))
+    if stats is not None:
+        params = {**params, STATS_KEY: stats}
     return params, opt_state, jax.tree.map(jnp.mean, info)
 
 
@@ -331,10 +361,9 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     cfg = config.validate()
     env = make_env_for(cfg) if env is None else env
     n, a_size = env.n_arms, env.action_size
-    cfg.check_batch(n)
     actor = nets.Actor(a_size, hidden=cfg.hidden, init_log_std=cfg.init_log_std)
     critic = nets.Critic(hidden=cfg.hidden)
-    tx = _optimizer(cfg)
+    tx = _optimizer(cfg, cfg.check_batch(n))
     venv = VmapWrapper(env)
     auto = AutoResetWrapper(venv)
     topo_cfg = getattr(env, "topo_cfg", None)
@@ -351,8 +380,16 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         s2, pool_index = auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
         return s2, nxt.info["global_state"], nxt.obs, pool_index
 
+    def inputs(params, obs, gs=None):
+        """The networks' inputs: ``obs`` (and ``gs``) normalised by ``params["obs_norm"]``; unchanged without obs_norm."""
+        st = params.get(STATS_KEY)
+        if st is None:
+            return obs, gs
+        return st["obs"].normalize(obs), (None if gs is None else st["global_state"].normalize(gs))
+
     def raw_values(params, gs, obs):
         """Normalised V (..., N) of each arm from the global state (..., G) and its observation (..., N, O)."""
+        obs, gs = inputs(params, obs, gs)
         g = jnp.broadcast_to(gs[..., None, :], gs.shape[:-1] + (n, gs.shape[-1]))
         return critic.apply(params["critic"], g, obs)
 
@@ -367,13 +404,19 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         if hooks.aux_params is not None:
             params["aux"] = hooks.aux_params
         es = v_reset(jax.random.split(k_env, cfg.num_envs))
-        return TrainState(params=params, opt_state=tx.init(params), value_norm=ValueNorm.init(cfg.value_norm_beta),
+        opt_state = tx.init(params)
+        if cfg.obs_norm:
+            params[STATS_KEY] = {
+                "obs": RunningMoments.init(env.observation_size, cfg.obs_norm_std_min).update(es.obs),
+                "global_state": RunningMoments.init(env.global_state_size, cfg.obs_norm_std_min).update(
+                    es.info["global_state"])}
+        return TrainState(params=params, opt_state=opt_state, value_norm=ValueNorm.init(cfg.value_norm_beta),
                           env_state=es, key=key, update=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
 
     def rollout_step(carry, _):
         params, vn, s, key, pool, pool_index = carry
         key, k = jax.random.split(key)
-        mean, log_std = actor.apply(params["actor"], s.obs)
+        mean, log_std = actor.apply(params["actor"], inputs(params, s.obs)[0])
         u, act, logp = nets.sample_squashed(k, mean, log_std)
         if hooks.action_filter is not None:
             act = hooks.action_filter(act, s)
@@ -423,12 +466,17 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         t, e = cfg.rollout_len, cfg.num_envs
         gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
         flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
-        batch = Batch(obs=flat(traj.obs), global_state=flat(gs), u=flat(traj.u),
+        obs_in, gs_in = inputs(params, traj.obs, gs)
+        batch = Batch(obs=flat(obs_in), global_state=flat(gs_in), u=flat(traj.u),
                       log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv),
                       target=flat(ret), status=flat(bt(traj.status)))
         key, k = jax.random.split(key)
         params, opt_state, info = ppo_update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k,
                                              hooks.aux_loss)
+        if cfg.obs_norm:
+            st = params[STATS_KEY]
+            params = {**params, STATS_KEY: {"obs": st["obs"].update(traj.obs),
+                                            "global_state": st["global_state"].update(traj.global_state)}}
         sums = jax.tree.map(jnp.sum, ep)
         count = sums.pop("episodes")
         step_reward = jnp.mean(ep["step_reward"])
@@ -453,7 +501,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         return train_chunk(init(key), cfg.num_updates)
 
     def act(params, obs, key=None, deterministic: bool = True):
-        mean, log_std = actor.apply(params["actor"], obs)
+        mean, log_std = actor.apply(params["actor"], inputs(params, obs)[0])
         if deterministic or key is None:
             return jnp.tanh(mean)
         return nets.sample_squashed(key, mean, log_std)[1]

@@ -71,3 +71,19 @@ def sample_squashed(key: jax.Array, mean: jax.Array, log_std: jax.Array) -> tupl
 def base_entropy(mean: jax.Array, log_std: jax.Array) -> jax.Array:
     """Entropy of the pre-squash Gaussian summed over the action axis (the entropy bonus)."""
     return jnp.sum(base_dist(mean, log_std).entropy(), axis=-1)
+
+
+def squashed_entropy(mean: jax.Array, log_std: jax.Array, u: jax.Array) -> jax.Array:
+    """Entropy (nats) of the executed action a = tanh(u), one-sample estimate at the stored u,
+    summed over the action axis: H[a] = H[u] + E[sum_i log(1 - tanh(u_i)^2)].
+
+    The Gaussian part is exact. The log-det part is evaluated at u re-expressed as
+    mean + std * eps with eps = (u - mean) / std held fixed (the noise that drew u), so its
+    gradient is the reparameterised one. Averaged over on-policy samples this estimates the
+    squashed policy's entropy, which, unlike the pre-squash entropy, falls when a wider Gaussian
+    only saturates tanh.
+    """
+    std = jnp.exp(jnp.broadcast_to(log_std, mean.shape))
+    eps = jax.lax.stop_gradient((u - mean) / std)
+    u_rep = mean + std * eps
+    return base_entropy(mean, log_std) + jnp.sum(distrax.Tanh().forward_log_det_jacobian(u_rep), axis=-1)
