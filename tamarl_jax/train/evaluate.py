@@ -1,4 +1,5 @@
-"""Deterministic evaluation of trained policies on a fixed, seeded set of layouts (SPEC section 7)."""
+"""Evaluation of trained policies on a fixed, seeded set of layouts: the deterministic policy
+(the mean action tanh(mu)) and the stochastic one (actions sampled as in training)."""
 
 from __future__ import annotations
 
@@ -46,26 +47,41 @@ def _episode_fn(env, act, layouts, keys):
     return episode
 
 
+def _policy(trainer):
+    """act((params, stochastic), brax_state): the mean action tanh(mu), or where ``stochastic``
+    an action sampled with a key of the episode's reset key and the step index."""
+    def act(pf, s):
+        params, stochastic = pf
+        key = jax.random.fold_in(s.pipeline_state.key, s.pipeline_state.t)
+        return jnp.where(stochastic, trainer.act(params, s.obs, key, deterministic=False), trainer.act(params, s.obs))
+
+    return act
+
+
 def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
-    """jitted f(params batched over seeds) -> (metrics {key: (S, n_episodes)}, stacked
-    pipeline states (T, ...) of seed 0 on layout 0, or None without ``with_traj``: that
-    episode is then neither compiled nor run a second time). Each episode runs the mean action
-    tanh(mu) from ``env.reset_to(layout_i)`` for ``max_episode_steps`` steps; its metrics are
-    those of the step where ``done`` first became 1, plus ``reward_<term>``: each eq. 26 term's
-    signed, weighted contribution to ``episode_return_eval`` (mean over arms, summed over the
-    episode's steps; the contributions add up to it)."""
+    """jitted f(params batched over seeds) -> (deterministic metrics {key: (S, n_episodes)},
+    stochastic metrics of the same form, stacked pipeline states (T, ...) of seed 0's
+    deterministic policy on layout 0, or None without ``with_traj``: that episode is then
+    neither compiled nor run a second time). Each episode runs from ``env.reset_to(layout_i)``
+    for ``max_episode_steps`` steps, with the mean action tanh(mu) (deterministic) or an action
+    sampled from the policy at every step (stochastic; one program, the two vmapped); its
+    metrics are those of the step where ``done`` first became 1, plus ``reward_<term>``: each
+    eq. 26 term's signed, weighted contribution to ``episode_return_eval`` (mean over arms,
+    summed over the episode's steps; the contributions add up to it)."""
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, lambda params, s: trainer.act(params, s.obs), layouts, keys)
+    episode = _episode_fn(env, _policy(trainer), layouts, keys)
 
     def evaluate(params_b):
-        per_seed = jax.vmap(lambda p: jax.vmap(lambda l, k: episode(p, l, k)[0])(layouts, keys))(params_b)
+        per_mode = jax.vmap(lambda f: jax.vmap(lambda p: jax.vmap(lambda l, k: episode((p, f), l, k)[0])(layouts, keys))(
+            params_b))(jnp.array([False, True]))
+        det, sto = (jax.tree.map(lambda x: x[i], per_mode) for i in (0, 1))
         if not with_traj:
-            return per_seed, None
+            return det, sto, None
         p0 = jax.tree.map(lambda x: x[0], params_b)
         l0 = jax.tree.map(lambda x: x[0], layouts)
-        return per_seed, episode(p0, l0, keys[0])[1]
+        return det, sto, episode((p0, jnp.array(False)), l0, keys[0])[1]
 
     return jax.jit(evaluate)
 
@@ -76,9 +92,9 @@ def make_trajectory(trainer, n_episodes: int, seed: int):
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, lambda params, s: trainer.act(params, s.obs), layouts, keys)
+    episode = _episode_fn(env, _policy(trainer), layouts, keys)
     l0 = jax.tree.map(lambda x: x[0], layouts)
-    return jax.jit(lambda params_b: episode(jax.tree.map(lambda x: x[0], params_b), l0, keys[0])[1])
+    return jax.jit(lambda params_b: episode((jax.tree.map(lambda x: x[0], params_b), jnp.array(False)), l0, keys[0])[1])
 
 
 def evaluate_scripted(env, policy, n_episodes: int, seed: int) -> dict:

@@ -94,10 +94,13 @@ def _nanmean(xs) -> float:
 
 def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int, with_traj: bool = False):
     """(summary over seeds, stacked states of seed 0 on layout 0 or None without ``with_traj``)
-    of one evaluation."""
-    per_seed, _ = evaluator(mcfg, n_episodes, seed)(params_b)
+    of one evaluation: the deterministic policy's metrics, and the stochastic policy's with the
+    prefix ``stochastic_``."""
+    det, sto, _ = evaluator(mcfg, n_episodes, seed)(params_b)
     traj = evaluator(mcfg, n_episodes, seed, trajectory=True)(params_b) if with_traj else None
-    return summarize(jax.device_get(per_seed)), traj
+    summ = summarize(jax.device_get(det))
+    summ.update({f"stochastic_{k}": v for k, v in summarize(jax.device_get(sto)).items()})
+    return summ, traj
 
 
 def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = False,
@@ -155,7 +158,9 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
             summ, _ = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
             evals.append({"update": done_updates, "env_steps": int(last[0]["env_steps"]), **summ})
             log(f"  eval: reward {np.mean(summ['eval_reward']):.3f}  completion {np.mean(summ['completion_rate']):.1f}%  "
-                f"entanglement {np.mean(summ['entanglement_rate']):.1f}%  idle {np.mean(summ['idle_rate']):.1f}%")
+                f"entanglement {np.mean(summ['entanglement_rate']):.1f}%  idle {np.mean(summ['idle_rate']):.1f}%  "
+                f"(stochastic: completion {np.mean(summ['stochastic_completion_rate']):.1f}%  "
+                f"entanglement {np.mean(summ['stochastic_entanglement_rate']):.1f}%)")
         ckpt.save(mgr, done_updates, state, {"config": cfg_dict, "update": done_updates, "history": history,
                                              "evals": evals, "wall_s": wall})
     train_wall = wall_before + clock() - t0
