@@ -48,7 +48,7 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=_positive("--episodes"), help="evaluation layouts (default: the run's; 32 for --policy)")
     e.add_argument("--seed", type=int, help="evaluation layout seed (default: the run's; 12345 for --policy)")
     e.add_argument("--out", help="write the evaluation JSON here")
-    c = sub.add_parser("compare", help="plot training return and evaluation completion of finished runs side by side")
+    c = sub.add_parser("compare", help="plot finished runs side by side: learning curves and final metrics with 95 %% confidence intervals over seeds")
     c.add_argument("runs", nargs="+", help="run directories written by tamarl train")
     c.add_argument("--labels", help="comma-separated legend labels, one per run (default: directory names)")
     c.add_argument("--out", default="compare.png", help="PNG to write (default compare.png)")
@@ -79,10 +79,16 @@ def main(argv: list[str] | None = None) -> int:
 
             labels = args.labels.split(",") if args.labels else None
             summary = compare_runs(args.out, args.runs, labels)
+            ci = lambda v, k, f: f"{v[k]:{f}} [{v[k + '_ci'][0]:{f}}, {v[k + '_ci'][1]:{f}}]"
+            print("final evaluation, mean [95 % bootstrap CI over seeds]:")
             for lab, v in summary.items():
-                print(f"{lab}: final eval completion {v['completion_rate']:.1f}%  reward {v['eval_reward']:.3f}  "
-                      f"entanglement {v['entanglement_rate']:.1f}%")
-            print(f"wrote {args.out}")
+                print(f"{lab}: final eval completion {v['completion_rate']:.1f}%  ({v['seeds']} seeds)  "
+                      f"completion {ci(v, 'completion_rate', '.1f')} %  entanglement {ci(v, 'entanglement_rate', '.1f')} %  "
+                      f"idle {ci(v, 'idle_rate', '.1f')} %  reward {ci(v, 'eval_reward', '.3f')}")
+            table = os.path.splitext(args.out)[0] + ".json"
+            with open(table, "w") as f:
+                json.dump(summary, f, indent=2)
+            print(f"wrote {args.out} and {table}")
         else:
             from tamarl_jax.train.runner import evaluate_checkpoint, evaluate_baseline
 
