@@ -284,6 +284,12 @@ def test_bad_inputs_raise_clear_errors():
         T.writhe(f32(np.zeros((1, 3))))
     with pytest.raises(ValueError, match="arms"):
         T.linking_matrix(f32(np.zeros((3, 4, 2))))
+    with pytest.raises(ValueError, match=r"M >= 2"):
+        T.linking_and_writhe(f32(np.zeros((2, 1, 3))))
+    # the smallest valid arm is one segment: two parallel segments neither link nor writhe
+    lk, wr = T.linking_and_writhe(f32(np.array([[[0, 0, 0], [0, 0, 1]], [[1, 0, 0], [1, 0, 1]]])))
+    np.testing.assert_array_equal(np.asarray(lk), 0.0)
+    np.testing.assert_array_equal(np.asarray(wr), 0.0)
 
 
 def test_lk_gradient_matches_central_differences_in_float64():

@@ -70,11 +70,18 @@ def test_features_on_constructed_arms():
     "kwargs, field",
     [({"c1": 0.0}, "c1"), ({"a3": -1.0}, "a3"), ({"lk_entangled": 0.0}, "lk_entangled"),
      ({"gammas": (0.99, 1.5, 0.9)}, "gammas"), ({"n_max": 0}, "n_max"), ({"br_entangled": 0}, "br_entangled"),
-     ({"tp_warning": -1.0}, "tp_warning"), ({"alpha": -0.1}, "alpha"), ({"lk_release": 0.6}, "lk_release")],
+     ({"tp_warning": -1.0}, "tp_warning"), ({"alpha": -0.1}, "alpha"), ({"lk_release": 0.6}, "lk_release"),
+     ({"gammas": (0.99, -0.5, 0.9)}, "gammas"), ({"gammas": (0.99, 0.0, 0.9)}, "gammas")],
 )
 def test_config_errors_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=rf"TopoConfig\.{field} must be"):
         T.TopoConfig(**kwargs)
+
+
+def test_config_accepts_the_edges_of_its_ranges():
+    """The smallest braid threshold (1), discounts of exactly 1 and lk_release = lk_entangled are valid."""
+    cfg = T.TopoConfig(br_entangled=1, gammas=(1.0, 1.0, 1.0), lk_release=0.5, lk_entangled=0.5)
+    assert cfg.br_entangled == 1 and cfg.gammas == (1.0, 1.0, 1.0)
 
 
 def test_tp_gradient_matches_central_differences_in_float64():
