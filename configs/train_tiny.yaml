@@ -1,15 +1,17 @@
-# Tiny TA-MAPPO run for tests: 2 arms, 1 target, no obstacles, 3-schedule-step episodes.
+# Tiny TA-MAPPO run for tests: 2 arms, 1 target (Task 1: processes of 6, 6 and 1 schedule steps),
+# no obstacles, no work point beside the neighbour, a 30-schedule-step (6 s) window in which the
+# scripted reach controller completes 62 % of the processes (16 layouts, seed 12345).
 algo: ta_mappo
 scenario: simple
 env:
   n_arms: 2
   n_targets: 1
+  target_cross: 0.0
   obstacles: {count: 0}
-  schedule: {time_window: 3}
+  schedule: {time_window: 30}
 mappo:
   num_envs: 4
   rollout_len: 16
-  reset_pool: 2   # 12-step episodes: an env can finish twice in a 16-step rollout
   num_updates: 4
   epochs: 2
   minibatch_size: 64

@@ -194,6 +194,9 @@ def tiny():
     from tamarl_jax.train.runner import seed_keys
 
     mcfg, rcfg = load_config(TINY)
+    # 3-schedule-step (12 control step) episodes, so that envs finish twice within the 16-step rollouts
+    env = {**mcfg.env_overrides, "schedule": {"time_window": 3}}
+    mcfg = dataclasses.replace(mcfg, env_overrides=env, reset_pool=2)
     return build(mcfg), seed_keys(rcfg)
 
 
