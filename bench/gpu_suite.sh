@@ -3,11 +3,13 @@
 #   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (time limits sum to ~7 min)
 #   bench/gpu_suite.sh short   the headline case of each benchmark only (time limits sum to ~5 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
+#   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, configs/train_medium_gpu.yaml
 # Results go to $OUT (default ./gpu_out), at most 8 files: JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
 # Not yet run on a GPU.
 set -u
 OUT=${OUT:-gpu_out}
+PY=${PY:-python3}  # the interpreter that has JAX (a symlink to a venv's python would lose the venv)
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
@@ -16,7 +18,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>
 run() {
   local name=$1 limit=$2 script=$3
   shift 3
-  timeout "$limit" python "bench/$script" "$@" --out "$OUT/$name.json" > "$OUT/$name.log" 2>&1
+  timeout "$limit" "$PY" "bench/$script" "$@" --out "$OUT/$name.json" > "$OUT/$name.log" 2>&1
   grep -v '^{' "$OUT/$name.log" | tail -22
 }
 
@@ -36,12 +38,26 @@ short)
 learn)
   BUDGET=${BUDGET:-230}
   for algo in ta_mappo mappo; do
-    python -m tamarl_jax.cli train --config configs/train_simple_gpu.yaml --algo $algo --time-budget "$BUDGET" \
+    "$PY" -m tamarl_jax.cli train --config configs/train_simple_gpu.yaml --algo $algo --time-budget "$BUDGET" \
       --out "/tmp/learn_$algo" > "/tmp/learn_$algo.log" 2>&1
     grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "/tmp/learn_$algo.log" | tail -14
     for f in metrics.csv evals.csv results.json; do cp "/tmp/learn_$algo/$f" "$OUT/${algo}_$f" 2>/dev/null; done
   done
   cp /tmp/learn_ta_mappo/rollout.gif "$OUT/ta_mappo_rollout.gif" 2>/dev/null
   ;;
-*) echo "usage: $0 bench|short|learn" >&2; exit 2 ;;
+claim)
+  BUDGET=${BUDGET:-250}
+  "$PY" -m tamarl_jax.cli train --config configs/train_medium_gpu.yaml --algo ta_mappo --time-budget "$BUDGET" \
+    --out /tmp/claim_ta_mappo > /tmp/claim_ta_mappo.log 2>&1
+  STEPS=$("$PY" -c "import json; print(json.load(open('/tmp/claim_ta_mappo/results.json'))['env_steps_per_seed'])") \
+    || { cp /tmp/claim_ta_mappo.log "$OUT/"; tail -n 30 /tmp/claim_ta_mappo.log; exit 1; }
+  "$PY" -m tamarl_jax.cli train --config configs/train_medium_gpu.yaml --algo mappo --steps "$STEPS" \
+    --time-budget "$((BUDGET + 60))" --out /tmp/claim_mappo > /tmp/claim_mappo.log 2>&1
+  for algo in ta_mappo mappo; do
+    grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "/tmp/claim_$algo.log" | tail -10
+    for f in metrics.csv evals.csv results.json; do cp "/tmp/claim_$algo/$f" "$OUT/claim_${algo}_$f" 2>/dev/null; done
+    cp "/tmp/claim_$algo.log" "$OUT/claim_$algo.log"
+  done
+  ;;
+*) echo "usage: $0 bench|short|learn|claim" >&2; exit 2 ;;
 esac
