@@ -107,6 +107,13 @@ def test_config_rejects_bad_fields_naming_them(field, value):
         dataclasses.replace(MAPPOConfig(), **{field: value}).validate()
 
 
+def test_config_defaults_are_ta_mappo():
+    from tamarl_jax.algos.mappo import ALGOS
+
+    assert MAPPOConfig().algo == "ta_mappo"
+    assert {k: getattr(MAPPOConfig(), k) for k in ALGOS["ta_mappo"]} == ALGOS["ta_mappo"]
+
+
 def test_config_presets_and_batch_divisibility():
     assert MAPPOConfig().lr == 1e-4 and MAPPOConfig().gamma == 0.99 and MAPPOConfig().gae_lambda == 0.95
     assert MAPPOConfig().clip_eps == 0.10 and MAPPOConfig().minibatch_size == 128
@@ -208,6 +215,8 @@ def test_tiny_training_run_seeds_under_vmap(tiny):
     for k in ("loss", "pg_loss", "value_loss", "entropy", "approx_kl", "grad_norm"):
         assert np.all(np.isfinite(np.asarray(m_a[k]))), k
     np.testing.assert_array_equal(np.asarray(m_a["env_steps"][0]), [64, 128])
+    np.testing.assert_array_equal(np.asarray(m_a["update"]), [[1, 2], [1, 2]])
+    np.testing.assert_array_equal(np.asarray(s_a.update), [2, 2])
     la = jax.tree.leaves(s_a.params)
     lb = jax.tree.leaves(s_b.params)
     for x, y in zip(la, lb):

@@ -3,6 +3,8 @@ ends the test chooses: the per-step discount (eq. 28 for TA-MAPPO, the fixed gam
 truncation bootstrapping on truncated steps only, GAE cut at terminal steps, and the clipped
 PPO objective against hand-computed values."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,8 +40,9 @@ class StubEnv:
     n_arms, action_size, observation_size, global_state_size = 2, 1, 3, 4
     topo_cfg = topo.TopoConfig()
 
-    def __init__(self, truncate: bool):
+    def __init__(self, truncate: bool, nan_at: int = -1):
         self.truncate = truncate
+        self.nan_at = nan_at  # arm 0's reward is NaN on the step into t = nan_at
 
     def _state(self, t, key, reward, done, truncated):
         tf = jnp.asarray(t, jnp.float32)
@@ -56,7 +59,7 @@ class StubEnv:
     def step(self, state, action):
         t = state.pipeline_state.t + 1
         done = (t >= EP_LEN).astype(jnp.float32)
-        reward = jnp.stack([t, 10 * t]).astype(jnp.float32)
+        reward = jnp.stack([jnp.where(t == self.nan_at, jnp.nan, t), 10 * t]).astype(jnp.float32)
         return self._state(t, state.pipeline_state.key, reward, done, done * self.truncate)
 
 
@@ -109,9 +112,9 @@ def test_gae_is_cut_at_terminal_steps():
 
 
 def test_clipped_policy_loss_matches_hand_computed_values():
-    """Ratios 0.5, 1.05 and 1.5 with advantages +1 and -1 (clip 0.1): the objective is the mean
-    of min(r A, clip(r) A) = 0.5, 1.05, 1.1 (A = +1) and -0.9, -1.05, -1.5 (A = -1); the
-    advantages are normalised per minibatch, which leaves +-1 (mean 0, std 1) as they are."""
+    """Ratios 0.5, 1.05 and 1.5 with advantages +2 and -2 (clip 0.1): the advantages are
+    normalised per minibatch to +-1 (mean 0, std 2), and the objective is the mean of
+    min(r A, clip(r) A) = 0.5, 1.05, 1.1 (A = +1) and -0.9, -1.05, -1.5 (A = -1)."""
     cfg = M.MAPPOConfig.for_algo("mappo", hidden=(8,), clip_eps=0.1, vf_coef=0.0, ent_coef=0.0)
     actor, critic = nets.Actor(1, hidden=(8,), init_log_std=-0.5), nets.Critic(hidden=(8,))
     obs = jax.random.normal(jax.random.PRNGKey(1), (6, 3))
@@ -121,7 +124,7 @@ def test_clipped_policy_loss_matches_hand_computed_values():
     mean, log_std = actor.apply(params["actor"], obs)
     logp_new = nets.squashed_log_prob(mean, log_std, u)
     ratio = jnp.array([0.5, 1.05, 1.5, 0.5, 1.05, 1.5])
-    adv = jnp.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0])
+    adv = jnp.array([2.0, 2.0, 2.0, -2.0, -2.0, -2.0])
     batch = M.Batch(obs=obs, global_state=gs, u=u, log_prob=logp_new - jnp.log(ratio), value_raw=jnp.zeros(6),
                     advantage=adv, target=jnp.zeros(6), status=jnp.zeros(6, jnp.int32))
     from tamarl_jax.algos.value_norm import ValueNorm
@@ -130,6 +133,15 @@ def test_clipped_policy_loss_matches_hand_computed_values():
     expect = -np.mean([0.5, 1.05, 1.1, -0.9, -1.05, -1.5])
     np.testing.assert_allclose(float(info["pg_loss"]), expect, rtol=1e-5)
     np.testing.assert_allclose(float(info["clip_frac"]), 4 / 6)
+    r = np.asarray(ratio, np.float64)
+    np.testing.assert_allclose(float(info["approx_kl"]), np.mean((r - 1) - np.log(r)), rtol=1e-4)
+    # the total: pg + vf_coef * value loss - ent_coef * entropy (of the executed action)
+    weighted = dataclasses.replace(cfg, vf_coef=0.7, ent_coef=0.05)
+    total, winfo = M.ppo_loss(params, weighted, actor, critic, ValueNorm.init(0.999), batch)
+    np.testing.assert_allclose(float(winfo["entropy"]), float(jnp.mean(nets.squashed_entropy(mean, log_std, u))), rtol=1e-6)
+    np.testing.assert_allclose(float(total), float(winfo["pg_loss"] + 0.7 * winfo["value_loss"] - 0.05 * winfo["entropy"]),
+                               rtol=1e-6)
+    assert float(winfo["value_loss"]) > 0 and float(winfo["entropy"]) != 0
 
 
 def test_input_moments_are_those_of_every_input_seen_used_by_the_policy_and_not_trained():
@@ -158,3 +170,32 @@ def test_input_moments_are_those_of_every_input_seen_used_by_the_policy_and_not_
     assert "obs_norm" not in str(jax.tree_util.tree_structure(ts1.opt_state))
     assert not np.allclose(np.asarray(ts1.params["actor"]["params"]["Dense_0"]["kernel"]),
                            np.asarray(ts.params["actor"]["params"]["Dense_0"]["kernel"]))
+
+
+def test_nonfinite_rewards_are_zeroed_and_counted_per_env_step():
+    """Arm 0's reward is NaN on every step into t = 3 (rollout steps 2 and 7 of each of 2 envs):
+    the stored reward is 0 there, the other arm's is kept, and the update reports 4 steps."""
+    cfg = M.MAPPOConfig.for_algo("mappo", num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3)
+    tr = M.make_train(cfg, env=StubEnv(truncate=False, nan_at=3))
+    ts = tr.init(jax.random.PRNGKey(0))
+    traj = jax.jit(tr.collect)(ts)[0]
+    reward = np.asarray(traj.reward)
+    np.testing.assert_array_equal(reward[[2, 7], :, 0], 0.0)
+    np.testing.assert_array_equal(reward[[2, 7], :, 1], 30.0)
+    assert np.all(np.isfinite(reward))
+    _, m = jax.jit(lambda s: tr.train_chunk(s, 1))(ts)
+    assert int(np.asarray(m["nonfinite_steps"])[0]) == 4
+
+
+def test_stochastic_act_is_the_squashed_sample_of_the_policy():
+    """act(..., deterministic=False) returns tanh(u) of the policy's sample with the given key
+    (not its log-probability or u), and the deterministic act tanh(mean)."""
+    cfg, tr, ts, traj, _ = _rollout("mappo", truncate=False)
+    obs = traj.obs[0]
+    key = jax.random.PRNGKey(7)
+    actor = nets.Actor(1, hidden=(8,), init_log_std=cfg.init_log_std)
+    mean, log_std = actor.apply(ts.params["actor"], ts.params["obs_norm"]["obs"].normalize(obs))
+    u, a, _ = nets.sample_squashed(key, mean, log_std)
+    np.testing.assert_allclose(np.asarray(tr.act(ts.params, obs, key, deterministic=False)), np.asarray(a), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(a), np.tanh(np.asarray(u)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(tr.act(ts.params, obs)), np.tanh(np.asarray(mean)), rtol=1e-6)
