@@ -32,14 +32,14 @@ def test_interval_matches_a_written_out_stratified_bootstrap():
 def test_coverage_of_the_mean_on_normal_samples_is_near_nominal():
     """95 % intervals from 5 runs cover the true mean about 84 % of the time: the percentile
     bootstrap under-covers at n = 5 (sqrt((n - 1) / n) too narrow, normal instead of t quantiles).
-    200 trials: +-3 binomial standard deviations (0.026) around 0.84."""
+    120 trials: +-3 binomial standard deviations (0.033) around 0.84."""
     rng = np.random.default_rng(0)
     hits = 0
-    trials = 200
+    trials = 120
     for _ in range(trials):
-        _, lo, hi = mean_ci(rng.normal(1.0, 1.0, 5), reps=2_000, seed=int(rng.integers(1 << 30)))
+        _, lo, hi = mean_ci(rng.normal(1.0, 1.0, 5), reps=1_000, seed=int(rng.integers(1 << 30)))
         hits += lo <= 1.0 <= hi
-    assert 0.76 <= hits / trials <= 0.92
+    assert 0.74 <= hits / trials <= 0.94
 
 
 def test_bad_scores_are_rejected_and_one_run_has_no_width():

@@ -18,6 +18,20 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
 
 
+@pytest.fixture(scope="module")
+def short_tiny(tmp_path_factory):
+    """train_tiny.yaml with 3-schedule-step episodes (plumbing only: checkpoints, resume, CLI
+    files), written to a YAML file; returns its path."""
+    import yaml
+
+    with open(TINY) as f:
+        data = yaml.safe_load(f)
+    data["env"]["schedule"] = {"time_window": 3}
+    path = tmp_path_factory.mktemp("cfg") / "tiny_short.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
 def assert_trees_equal(a, b):
     la, ta = jax.tree.flatten(a)
     lb, tb = jax.tree.flatten(b)
@@ -28,8 +42,8 @@ def assert_trees_equal(a, b):
         np.testing.assert_array_equal(x, y)
 
 
-def test_checkpoint_round_trip_is_exact(tmp_path):
-    mcfg, rcfg = load_config(TINY)
+def test_checkpoint_round_trip_is_exact(tmp_path, short_tiny):
+    mcfg, rcfg = load_config(short_tiny)
     b = build(mcfg)
     keys = seed_keys(rcfg)
     state = b.init(keys)
@@ -42,10 +56,10 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
     assert not any(p.name.endswith(".orbax-checkpoint-tmp") for p in (tmp_path / "ck").iterdir())
 
 
-def test_resume_reproduces_uninterrupted_run(tmp_path):
+def test_resume_reproduces_uninterrupted_run(tmp_path, short_tiny):
     """One run cut by its wall-clock budget at a chunk boundary, then resumed, ends with the same
     state, metrics and evaluation as the uninterrupted run; resuming with another config fails."""
-    mcfg, rcfg = load_config(TINY)
+    mcfg, rcfg = load_config(short_tiny)
     rcfg = dataclasses.replace(rcfg, eval_every=0, gif=False)
     quiet = lambda s: None
     straight = run_training(mcfg, rcfg, str(tmp_path / "a"), log=quiet)
@@ -72,9 +86,9 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
     assert [r["loss"] for r in ra] == [r["loss"] for r in rc]
 
 
-def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
+def test_cli_train_and_eval_end_to_end(tmp_path, capsys, short_tiny):
     out = tmp_path / "run"
-    assert main(["train", "--config", TINY, "--out", str(out), "--steps", "128"]) == 0
+    assert main(["train", "--config", short_tiny, "--out", str(out), "--steps", "128"]) == 0
     text = capsys.readouterr().out
     assert "update 2/2" in text and "final eval" in text
     for f in ("metrics.csv", "evals.csv", "results.json", "reward_curve.png", "rollout.gif"):

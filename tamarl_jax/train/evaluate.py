@@ -64,7 +64,7 @@ def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
     deterministic policy on layout 0, or None without ``with_traj``: that episode is then
     neither compiled nor run a second time). Each episode runs from ``env.reset_to(layout_i)``
     for ``max_episode_steps`` steps, with the mean action tanh(mu) (deterministic) or an action
-    sampled from the policy at every step (stochastic; one program, the two vmapped); its
+    sampled from the policy at every step (stochastic; one program, one batch of 2 n episodes); its
     metrics are those of the step where ``done`` first became 1, plus ``reward_<term>``: each
     eq. 26 term's signed, weighted contribution to ``episode_return_eval`` (mean over arms,
     summed over the episode's steps; the contributions add up to it)."""
@@ -73,10 +73,16 @@ def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
     episode = _episode_fn(env, _policy(trainer), layouts, keys)
 
+    # the two policies as 2 n episodes of one vmap (flag per episode): one batch axis, so the
+    # program compiles about as fast as a single policy's
+    layouts2 = jax.tree.map(lambda x: jnp.concatenate([x, x]), layouts)
+    keys2 = jnp.concatenate([keys, keys])
+    flags = jnp.arange(2 * n_episodes) >= n_episodes
+
     def evaluate(params_b):
-        per_mode = jax.vmap(lambda f: jax.vmap(lambda p: jax.vmap(lambda l, k: episode((p, f), l, k)[0])(layouts, keys))(
-            params_b))(jnp.array([False, True]))
-        det, sto = (jax.tree.map(lambda x: x[i], per_mode) for i in (0, 1))
+        both = jax.vmap(lambda p: jax.vmap(lambda l, k, f: episode((p, f), l, k)[0])(layouts2, keys2, flags))(params_b)
+        det = jax.tree.map(lambda x: x[:, :n_episodes], both)
+        sto = jax.tree.map(lambda x: x[:, n_episodes:], both)
         if not with_traj:
             return det, sto, None
         p0 = jax.tree.map(lambda x: x[0], params_b)
