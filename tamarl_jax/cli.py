@@ -82,9 +82,9 @@ def main(argv: list[str] | None = None) -> int:
             ci = lambda v, k, f: f"{v[k]:{f}} [{v[k + '_ci'][0]:{f}}, {v[k + '_ci'][1]:{f}}]"
             print("final evaluation, mean [95 % bootstrap CI over seeds]:")
             for lab, v in summary.items():
-                print(f"{lab}: final eval completion {v['completion_rate']:.1f}%  ({v['seeds']} seeds)  "
-                      f"completion {ci(v, 'completion_rate', '.1f')} %  entanglement {ci(v, 'entanglement_rate', '.1f')} %  "
-                      f"idle {ci(v, 'idle_rate', '.1f')} %  reward {ci(v, 'eval_reward', '.3f')}")
+                print(f"{lab}: final eval completion {v['completion_rate']:.1f}% [{v['completion_rate_ci'][0]:.1f}, "
+                      f"{v['completion_rate_ci'][1]:.1f}]  entanglement {ci(v, 'entanglement_rate', '.1f')} %  "
+                      f"idle {ci(v, 'idle_rate', '.1f')} %  reward {ci(v, 'eval_reward', '.3f')}  ({v['seeds']} seeds)")
             table = os.path.splitext(args.out)[0] + ".json"
             with open(table, "w") as f:
                 json.dump(summary, f, indent=2)

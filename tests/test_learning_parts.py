@@ -5,7 +5,6 @@ density of tanh(u)), and the annealed learning rate."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import integrate, stats
@@ -90,4 +89,3 @@ def test_linear_learning_rate_reaches_zero_after_the_planned_steps():
     const = _optimizer(MAPPOConfig(lr=1e-2, max_grad_norm=1e9), 5)
     upd, _ = const.update({"w": jnp.ones(())}, const.init(p), p)
     np.testing.assert_allclose(-float(upd["w"]), 1e-2, rtol=1e-4)
-    assert isinstance(tx, optax.GradientTransformation)

@@ -500,11 +500,13 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     def train(key: jax.Array):
         return train_chunk(init(key), cfg.num_updates)
 
-    def act(params, obs, key=None, deterministic: bool = True):
+    def act(params, obs, key=None, deterministic=True):
+        """tanh(mean), or a squashed sample with ``key`` where ``deterministic`` is False (a
+        Python bool or a traced bool: one actor evaluation either way)."""
         mean, log_std = actor.apply(params["actor"], inputs(params, obs)[0])
-        if deterministic or key is None:
+        if key is None or deterministic is True:
             return jnp.tanh(mean)
-        return nets.sample_squashed(key, mean, log_std)[1]
+        return jnp.where(deterministic, jnp.tanh(mean), nets.sample_squashed(key, mean, log_std)[1])
 
     return Trainer(config=cfg, env=env, init=init, train_chunk=train_chunk, train=train, act=act, collect=collect,
                    advantages=advantages)

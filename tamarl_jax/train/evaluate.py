@@ -53,7 +53,7 @@ def _policy(trainer):
     def act(pf, s):
         params, stochastic = pf
         key = jax.random.fold_in(s.pipeline_state.key, s.pipeline_state.t)
-        return jnp.where(stochastic, trainer.act(params, s.obs, key, deterministic=False), trainer.act(params, s.obs))
+        return trainer.act(params, s.obs, key, deterministic=~stochastic)
 
     return act
 
