@@ -4,9 +4,13 @@
 #   bench/gpu_suite.sh short   the headline case of each benchmark only (time limits sum to ~5 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
 #   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, configs/train_medium_gpu.yaml
-# Results go to $OUT (default ./gpu_out), at most 8 files: JSON and log per benchmark; metrics.csv,
+#   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, configs/train_medium_gpu.yaml, up to STEPS
+#                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
+#   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
+#                              the eq. 28 discount) side by side on one GPU, STEPS env steps per seed each
+# Results go to $OUT (default ./gpu_out): JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
-# Not yet run on a GPU.
+# `claim` has run on one H100 (docs/training.md has the figures).
 set -u
 OUT=${OUT:-gpu_out}
 PY=${PY:-python3}  # the interpreter that has JAX (a symlink to a venv's python would lose the venv)
@@ -59,5 +63,34 @@ claim)
     cp "/tmp/claim_$algo.log" "$OUT/claim_$algo.log"
   done
   ;;
-*) echo "usage: $0 bench|short|learn|claim" >&2; exit 2 ;;
+long | ablate)
+  # side by side on one GPU: each process takes a share of its memory instead of JAX's default 75 %
+  if [ "$1" = long ]; then
+    STEPS=${STEPS:-9830400}; BUDGET=${BUDGET:-520}; names="ta_mappo mappo"
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
+  else
+    STEPS=${STEPS:-4915200}; BUDGET=${BUDGET:-520}; names="state_only reward_only discount_only"
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=0.30
+  fi
+  for name in $names; do
+    cfg=configs/train_medium_gpu.yaml algo=$name
+    case $name in
+    state_only | reward_only | discount_only)
+      # MAPPO with one of the three TA-MAPPO switches on
+      key=$(case $name in state_only) echo topology_state ;; reward_only) echo topology_reward ;; *) echo dynamic_discount ;; esac)
+      cfg=/tmp/$name.yaml algo=mappo
+      "$PY" -c "import sys, yaml; d = yaml.safe_load(open('configs/train_medium_gpu.yaml')); d['mappo']['$key'] = True; yaml.safe_dump(d, open('$cfg', 'w'))"
+      ;;
+    esac
+    "$PY" -m tamarl_jax.cli train --config "$cfg" --algo "$algo" --steps "$STEPS" --time-budget "$BUDGET" \
+      --out "/tmp/$1_$name" > "/tmp/$1_$name.log" 2>&1 &
+  done
+  wait
+  for name in $names; do
+    grep -E "^training|^update [0-9]+00/|eval:|^final|^stopping" "/tmp/$1_$name.log" | tail -8 | cut -c1-400
+    for f in metrics.csv evals.csv results.json; do cp "/tmp/$1_$name/$f" "$OUT/$1_${name}_$f" 2>/dev/null; done
+    cp "/tmp/$1_$name.log" "$OUT/$1_$name.log"
+  done
+  ;;
+*) echo "usage: $0 bench|short|learn|claim|long|ablate" >&2; exit 2 ;;
 esac
