@@ -71,6 +71,12 @@ class ArmsEnv(Env):
             self._reach = reach_table(self.p)
         # braid strands ordered along an in-plane axis on which no two mounts tie
         self.braid_angle = topo.generic_angle(mount_positions(cfg))
+        # compiled entry points: called eagerly (a notebook, a test) reset and step run as one
+        # XLA program each instead of hundreds of op-by-op dispatches; inside a caller's jit,
+        # vmap or grad they are traced through like any other function
+        self._reset = jax.jit(self._reset_impl)
+        self._reset_to = jax.jit(self._reset_to_impl)
+        self._step_jit = jax.jit(self._step)
 
     @property
     def n_arms(self) -> int:
@@ -119,11 +125,18 @@ class ArmsEnv(Env):
         return sample_layout(self.cfg, key, self.reach, p.radius, p.length, p.length_max)
 
     def reset(self, rng: jax.Array) -> State:
+        """Initial state on a layout sampled from ``rng``."""
+        return self._reset(rng)
+
+    def _reset_impl(self, rng: jax.Array) -> State:
         k_layout, k_next = jax.random.split(rng)
-        return self.reset_to(self.sample_layout(k_layout), k_next)
+        return self._reset_to_impl(self.sample_layout(k_layout), k_next)
 
     def reset_to(self, layout: Layout, key: jax.Array) -> State:
         """Initial state on a given layout (e.g. one of ``eval_layouts``)."""
+        return self._reset_to(layout, key)
+
+    def _reset_to_impl(self, layout: Layout, key: jax.Array) -> State:
         rod = P.init_state(self.p, P.hanging_bases(layout.mounts))
         tasks = T.init_state(self.spec, self.n_arms)
         tips = rod.x[:, -1]
@@ -174,12 +187,12 @@ class ArmsEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         """One control step with the greedy scheduler."""
-        return self._step(state, action, None)
+        return self._step_jit(state, action, None)
 
     def step_scheduled(self, state: State, action: jax.Array, scheduler_action: jax.Array) -> State:
         """One control step; at a schedule boundary ``scheduler_action`` (K,) int32 assigns
         processes (0 = wait, j + 1 = arm j); masked choices are rejected and counted."""
-        return self._step(state, action, scheduler_action)
+        return self._step_jit(state, action, scheduler_action)
 
     def _step(self, state: State, action: jax.Array, sched) -> State:
         cfg, p = self.cfg, self.p

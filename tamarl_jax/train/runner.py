@@ -150,10 +150,11 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
         done_updates = int(np.asarray(state.update)[0])
         last = [r for r in rows if r["update"] == done_updates]
         wall = wall_before + clock() - t0
-        log(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s  "
-            f"return {_nanmean(r['episode_return'] for r in rows):.3f}  "
-            f"completion {100 * _nanmean(r['completion_rate'] for r in rows):.1f}%  "
-            f"entangled {100 * _nanmean(r['episode_entangled'] for r in rows):.1f}%")
+        ret = _nanmean(r["episode_return"] for r in rows)
+        episodes = (f"return {ret:.3f}  completion {100 * _nanmean(r['completion_rate'] for r in rows):.1f}%  "
+                    f"entangled {100 * _nanmean(r['episode_entangled'] for r in rows):.1f}%"
+                    if not math.isnan(ret) else "no training episode ended in this chunk")
+        log(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s  {episodes}")
         if rcfg.eval_every and done_updates % rcfg.eval_every == 0 and done_updates < total:
             summ, _ = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
             evals.append({"update": done_updates, "env_steps": int(last[0]["env_steps"]), **summ})
