@@ -1,17 +1,19 @@
-# Default TA-MAPPO run on the simple scenario (4 arms, 4 targets), sized for about 2 minutes
-# wall on a 2-core CPU (2 seeds x 8 envs x 32 steps x 80 updates = 20480 env steps per seed).
-# On a GPU raise seeds / num_envs / num_updates (see docs/training.md). lr is 3e-4, not Table 3's
-# 1e-4: at this budget (2,560 Adam steps) 1e-4 barely moves the policy; 3e-4 learned to reach
-# (single-seed CPU comparison of 1e-4, 3e-4 and 1e-3 in docs/training.md).
+# Default TA-MAPPO run on the simple scenario (4 arms, 4 targets, with its entanglement pressure),
+# sized for a 2-core CPU: 2 seeds x 64 envs x 32 steps per update (8,192 arm transitions per seed
+# and update, 8 minibatches of 1,024), stopped by its wall-clock budget of 8 minutes (compile
+# included; the final evaluation and the GIF follow). 64 envs rather than 8: on this CPU they run
+# about 1.3x the env steps per second, and the larger batch kept improving where the 8-env runs
+# stalled (docs/training.md). lr 3e-4, not Table 3's 1e-4 (docs/training.md compares 1e-4, 3e-4
+# and 1e-3).
 algo: ta_mappo
 scenario: simple
 env: {}
 mappo:
-  num_envs: 8
+  num_envs: 64
   rollout_len: 32
-  num_updates: 80
+  num_updates: 1000
   epochs: 4
-  minibatch_size: 128
+  minibatch_size: 1024
   lr: 3.0e-4
   gamma: 0.99
   gae_lambda: 0.95
@@ -21,8 +23,9 @@ mappo:
 run:
   seeds: 2
   chunk_updates: 10
-  eval_every: 40
-  eval_episodes: 8
+  eval_every: 100
+  eval_episodes: 16
   eval_seed: 12345
   gif: true
   gif_frames: 40
+  max_wall_s: 480

@@ -87,6 +87,12 @@ def _rows(metrics: dict) -> list[dict]:
     return rows
 
 
+def _fmt_s(seconds: float) -> str:
+    """``seconds`` as e.g. "1h02m", "4m05s" or "12s"."""
+    s = int(round(seconds))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
+
+
 def _nanmean(xs) -> float:
     xs = [x for x in xs if not math.isnan(x)]
     return float(np.mean(xs)) if xs else float("nan")
@@ -137,7 +143,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     t0 = clock()
     log(f"training {mcfg.algo} on {mcfg.scenario}: {rcfg.seeds} seeds x {mcfg.num_envs} envs x {mcfg.rollout_len} "
         f"steps, {total} updates, devices {jax.devices()}")
-    stopped = None
+    stopped, first = None, None
     while done_updates < total:
         if rcfg.max_wall_s and clock() - t_call >= rcfg.max_wall_s:
             stopped = f"time budget run.max_wall_s = {rcfg.max_wall_s:g} s reached after update {done_updates}"
@@ -154,7 +160,16 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
         episodes = (f"return {ret:.3f}  completion {100 * _nanmean(r['completion_rate'] for r in rows):.1f}%  "
                     f"entangled {100 * _nanmean(r['episode_entangled'] for r in rows):.1f}%"
                     if not math.isnan(ret) else "no training episode ended in this chunk")
-        log(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s  {episodes}")
+        if first is None:
+            first = (clock(), done_updates)  # the first chunk's time includes the compile
+            eta = ""
+        else:
+            per_update = (clock() - first[0]) / (done_updates - first[1])
+            left = per_update * (total - done_updates)
+            if rcfg.max_wall_s:
+                left = min(left, max(rcfg.max_wall_s - (clock() - t_call), 0.0))
+            eta = f"  ETA {_fmt_s(left)}"
+        log(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s{eta}  {episodes}")
         if rcfg.eval_every and done_updates % rcfg.eval_every == 0 and done_updates < total:
             summ, _ = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
             evals.append({"update": done_updates, "env_steps": int(last[0]["env_steps"]), **summ})
