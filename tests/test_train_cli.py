@@ -146,6 +146,19 @@ def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_cli_prints_nothing_from_its_imports(tmp_path):
+    """A fresh ``tamarl`` process that imports the training stack and the environment (here to
+    refuse a missing config) writes only its error: mujoco-mjx's notice about its optional Warp
+    backend, printed on import when Warp is absent, is dropped."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "tamarl_jax.cli", "train", "--config", str(tmp_path / "none.yaml")],
+                         capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr == f"tamarl train: error: config file not found: {tmp_path / 'none.yaml'}\n"
+
+
 def test_scripted_baseline_evaluation_matches_a_direct_rollout(simple_reach_states):
     """``evaluate_scripted`` reports, per layout, the metrics of the first done step of the same
     policy rolled out directly from ``reset_to`` on the evaluation layouts; the CLI's baseline
