@@ -7,10 +7,11 @@
 #   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, configs/train_medium_gpu.yaml, up to STEPS
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
 #   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
-#                              the eq. 28 discount) side by side on one GPU, STEPS env steps per seed each
+#                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
+#                              BUDGET s each (three processes share the GPU, so the budget may stop them first)
 # Results go to $OUT (default ./gpu_out): JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
-# `claim` has run on one H100 (docs/training.md has the figures).
+# `claim` has run on one H100 (docs/training.md has the figures); `long` and `ablate` have not run on a GPU yet.
 set -u
 OUT=${OUT:-gpu_out}
 PY=${PY:-python3}  # the interpreter that has JAX (a symlink to a venv's python would lose the venv)
@@ -72,25 +73,33 @@ long | ablate)
     STEPS=${STEPS:-4915200}; BUDGET=${BUDGET:-520}; names="state_only reward_only discount_only"
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.30
   fi
+  work=$(mktemp -d)
+  pids=""
+  trap 'kill $pids 2>/dev/null' EXIT INT TERM
   for name in $names; do
-    cfg=configs/train_medium_gpu.yaml algo=$name
-    case $name in
-    state_only | reward_only | discount_only)
-      # MAPPO with one of the three TA-MAPPO switches on
-      key=$(case $name in state_only) echo topology_state ;; reward_only) echo topology_reward ;; *) echo dynamic_discount ;; esac)
-      cfg=/tmp/$name.yaml algo=mappo
-      "$PY" -c "import sys, yaml; d = yaml.safe_load(open('configs/train_medium_gpu.yaml')); d['mappo']['$key'] = True; yaml.safe_dump(d, open('$cfg', 'w'))"
-      ;;
-    esac
+    cfg=configs/train_medium_gpu.yaml algo=$name key=""
+    if [ "$name" = state_only ]; then key=topology_state
+    elif [ "$name" = reward_only ]; then key=topology_reward
+    elif [ "$name" = discount_only ]; then key=dynamic_discount
+    fi
+    if [ -n "$key" ]; then  # MAPPO with one of the three TA-MAPPO switches on
+      cfg=$work/$name.yaml algo=mappo
+      "$PY" -c "import yaml; d = yaml.safe_load(open('configs/train_medium_gpu.yaml')); d['mappo']['$key'] = True; yaml.safe_dump(d, open('$cfg', 'w'))" \
+        || { echo "could not write $cfg" >&2; exit 1; }
+    fi
     "$PY" -m tamarl_jax.cli train --config "$cfg" --algo "$algo" --steps "$STEPS" --time-budget "$BUDGET" \
-      --out "/tmp/$1_$name" > "/tmp/$1_$name.log" 2>&1 &
+      --out "$work/$name" > "$work/$name.log" 2>&1 &
+    pids="$pids $!"
   done
-  wait
+  set -- $pids
   for name in $names; do
-    grep -E "^training|^update [0-9]+00/|eval:|^final|^stopping" "/tmp/$1_$name.log" | tail -8 | cut -c1-400
-    for f in metrics.csv evals.csv results.json; do cp "/tmp/$1_$name/$f" "$OUT/$1_${name}_$f" 2>/dev/null; done
-    cp "/tmp/$1_$name.log" "$OUT/$1_$name.log"
+    wait "$1" || echo "$name failed (rc $?), see $OUT/$name.log"
+    shift
+    grep -E "^training|^update [0-9]+00/|eval:|^final|^stopping" "$work/$name.log" | tail -8 | cut -c1-400
+    for f in metrics.csv evals.csv results.json; do cp "$work/$name/$f" "$OUT/${name}_$f" 2>/dev/null; done
+    cp "$work/$name.log" "$OUT/$name.log"
   done
+  trap - EXIT INT TERM
   ;;
 *) echo "usage: $0 bench|short|learn|claim|long|ablate" >&2; exit 2 ;;
 esac

@@ -1,9 +1,9 @@
 # Default TA-MAPPO run on the simple scenario (4 arms, 4 targets, with its entanglement pressure),
 # sized for a 2-core CPU: 2 seeds x 64 envs x 32 steps per update (8,192 arm transitions per seed
 # and update, 8 minibatches of 1,024), stopped by its wall-clock budget of 8 minutes (compile
-# included; the final evaluation and the GIF follow). 64 envs rather than 8: on this CPU they run
-# about 1.3x the env steps per second, and the larger batch kept improving where the 8-env runs
-# stalled (docs/training.md). lr 3e-4, not Table 3's 1e-4 (docs/training.md compares 1e-4, 3e-4
+# included; the final evaluation and the GIF follow). 64 envs rather than 8: the larger batch
+# kept improving where the 8-env runs stalled, and runs more env steps per second on this CPU
+# (docs/training.md). lr 3e-4, not Table 3's 1e-4 (docs/training.md compares 1e-4, 3e-4
 # and 1e-3).
 algo: ta_mappo
 scenario: simple

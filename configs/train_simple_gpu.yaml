@@ -3,7 +3,7 @@
 # as configs/train_simple.yaml) and the minibatch (2048 instead of 128: 16 minibatches per
 # epoch rather than 256, so each update takes a PPO-sized number of steps on a GPU-sized batch).
 # Stops after 15 minutes of wall time (run.max_wall_s) or 2000 updates, whichever comes first.
-# Not yet run on a GPU (no device could be started in the sessions that wrote it).
+# Not yet run on a GPU.
 algo: ta_mappo
 scenario: simple
 env: {}

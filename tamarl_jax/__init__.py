@@ -9,26 +9,7 @@ Notation from the paper (Topology-Driven Anti-Entanglement Control for Soft Robo
   ``progress``).
 """
 
-import contextlib
-import io
-
 __version__ = "0.1.0"
-
-
-def _import_brax_env_base() -> None:
-    """Import brax's ``Env`` base once, dropping the two lines mujoco-mjx prints to stdout when
-    its optional NVIDIA Warp backend is not installed (this package never uses it); anything
-    else printed during the import is passed on."""
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        import brax.envs.base  # noqa: F401
-    rest = [line for line in buf.getvalue().splitlines()
-            if not line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:"))]
-    if rest:
-        print("\n".join(rest))
-
-
-_import_brax_env_base()
 
 
 def make_env(name: str = "simple", **overrides):

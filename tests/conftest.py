@@ -1,10 +1,16 @@
 """Fixtures shared by several test modules (built once per session: they compile an environment)."""
 
-import jax
-import pytest
+import os
 
-from tamarl_jax.envs import make_env
-from tamarl_jax.envs.scripted import reach_policy
+# the suite is a CPU suite (several workers at once): on a machine with a GPU, keep JAX off it
+# unless the caller chose a platform
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+from tamarl_jax.envs import make_env  # noqa: E402
+from tamarl_jax.envs.scripted import reach_policy  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -19,7 +19,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
+from tamarl_jax.envs.brax_base import Env, State
 from flax import struct
 
 from tamarl_jax import physics as P

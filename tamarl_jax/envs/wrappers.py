@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import State, Wrapper
+from tamarl_jax.envs.brax_base import State, Wrapper
 
 
 class AutoResetWrapper(Wrapper):

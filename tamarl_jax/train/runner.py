@@ -168,7 +168,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
             left = per_update * (total - done_updates)
             if rcfg.max_wall_s:
                 left = min(left, max(rcfg.max_wall_s - (clock() - t_call), 0.0))
-            eta = f"  ETA {_fmt_s(left)}"
+            eta = f"  training left {_fmt_s(left)}"
         log(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s{eta}  {episodes}")
         if rcfg.eval_every and done_updates % rcfg.eval_every == 0 and done_updates < total:
             summ, _ = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
