@@ -1,0 +1,41 @@
+"""Learning regression: a short, seeded TA-MAPPO run on a small reaching task must beat a random
+policy's completion by a clear margin on the same evaluation layouts (a broken loss, advantage,
+observation or action path leaves it at the random policy's level)."""
+
+import dataclasses
+import os
+
+import jax
+import numpy as np
+
+from tamarl_jax.train import build, load_config
+from tamarl_jax.train.evaluate import evaluate_scripted
+from tamarl_jax.train.runner import evaluator, seed_keys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
+
+# configs/train_tiny.yaml (2 arms, 1 target, no obstacles) with one control step per schedule
+# step, so a process needs its tip held for 6, 6 and 1 control steps, and a 120-step (6 s)
+# window; 1 seed x 32 envs x 16 steps per update, minibatch 256, lr 1e-3. Measured (2-core CPU,
+# JAX 0.10.2): the trained deterministic policy completes 22.9 % of the processes on the 16
+# evaluation layouts (stochastic 31.2 %), the uniform random policy 0 %.
+UPDATES = 100  # 51,200 env steps; the test takes about 2 minutes on a 2-core CPU
+
+
+def test_short_training_beats_a_random_policy():
+    mcfg, rcfg = load_config(TINY)
+    env_o = {**mcfg.env_overrides, "schedule": {"control_steps": 1, "time_window": 120}}
+    mcfg = dataclasses.replace(mcfg, env_overrides=env_o, num_envs=32, rollout_len=16, minibatch_size=256,
+                               lr=1e-3, epochs=4, hidden=(64, 64))
+    rcfg = dataclasses.replace(rcfg, seeds=1)
+    built = build(mcfg)
+    env = built.trainer.env
+    n, a = env.n_arms, env.action_size
+    uniform = lambda s: jax.random.uniform(jax.random.fold_in(s.key, s.t), (n, a), minval=-1.0, maxval=1.0)
+    random_completion = float(np.mean(evaluate_scripted(env, uniform, 16, 12345)["completion_rate"]))
+    state, _ = built.chunk(UPDATES)(built.init(seed_keys(rcfg)))
+    det, sto, _ = evaluator(mcfg, 16, 12345)(state.params)
+    trained = float(np.mean(det["completion_rate"]))
+    assert random_completion == 0.0
+    assert trained >= 0.10, (trained, float(np.mean(sto["completion_rate"])))
