@@ -6,6 +6,17 @@ import os
 # unless the caller chose a platform
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+# One XLA compilation cache per pytest run, shared by its workers: several test files compile the
+# same programs (the simple scenario's reset and step), and the second compile becomes a cache
+# read. The directory is made by the controlling process (workers inherit the variable), starts
+# empty, so a run measures cold compiles once, and is removed when the run ends. A caller's
+# JAX_COMPILATION_CACHE_DIR is used as given and kept.
+_OWN_CACHE = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
+    import tempfile
+
+    _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="tamarl-jax-xla-cache-")
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
@@ -24,3 +35,10 @@ def simple_reach_states():
     for _ in range(7):
         states.append(step(states[-1], pol(states[-1].pipeline_state)))
     return env, states, step
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE is not None:
+        import shutil
+
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
