@@ -2,9 +2,9 @@
 # The GPU figures in one command, for a CUDA host with the package importable.
 #   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (time limits sum to ~7 min)
 #   bench/gpu_suite.sh short   the headline case of each benchmark only (time limits sum to ~5 min)
-#   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
-#   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, configs/train_medium_gpu.yaml
-#   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, configs/train_medium_gpu.yaml, up to STEPS
+#   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on tamarl_jax/configs/train_simple_gpu.yaml (BUDGET s each)
+#   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, tamarl_jax/configs/train_medium_gpu.yaml
+#   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, tamarl_jax/configs/train_medium_gpu.yaml, up to STEPS
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
 #   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
 #                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
@@ -43,7 +43,7 @@ short)
 learn)
   BUDGET=${BUDGET:-230}
   for algo in ta_mappo mappo; do
-    "$PY" -m tamarl_jax.cli train --config configs/train_simple_gpu.yaml --algo $algo --time-budget "$BUDGET" \
+    "$PY" -m tamarl_jax.cli train --config simple_gpu --algo $algo --time-budget "$BUDGET" \
       --out "/tmp/learn_$algo" > "/tmp/learn_$algo.log" 2>&1
     grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "/tmp/learn_$algo.log" | tail -14
     for f in metrics.csv evals.csv results.json; do cp "/tmp/learn_$algo/$f" "$OUT/${algo}_$f" 2>/dev/null; done
@@ -52,11 +52,11 @@ learn)
   ;;
 claim)
   BUDGET=${BUDGET:-250}
-  "$PY" -m tamarl_jax.cli train --config configs/train_medium_gpu.yaml --algo ta_mappo --time-budget "$BUDGET" \
+  "$PY" -m tamarl_jax.cli train --config medium_gpu --algo ta_mappo --time-budget "$BUDGET" \
     --out /tmp/claim_ta_mappo > /tmp/claim_ta_mappo.log 2>&1
   STEPS=$("$PY" -c "import json; print(json.load(open('/tmp/claim_ta_mappo/results.json'))['env_steps_per_seed'])") \
     || { cp /tmp/claim_ta_mappo.log "$OUT/"; tail -n 30 /tmp/claim_ta_mappo.log; exit 1; }
-  "$PY" -m tamarl_jax.cli train --config configs/train_medium_gpu.yaml --algo mappo --steps "$STEPS" \
+  "$PY" -m tamarl_jax.cli train --config medium_gpu --algo mappo --steps "$STEPS" \
     --time-budget "$((BUDGET + 60))" --out /tmp/claim_mappo > /tmp/claim_mappo.log 2>&1
   for algo in ta_mappo mappo; do
     grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "/tmp/claim_$algo.log" | tail -10
@@ -77,14 +77,14 @@ long | ablate)
   pids=""
   trap 'kill $pids 2>/dev/null' EXIT INT TERM
   for name in $names; do
-    cfg=configs/train_medium_gpu.yaml algo=$name key=""
+    cfg=tamarl_jax/configs/train_medium_gpu.yaml algo=$name key=""
     if [ "$name" = state_only ]; then key=topology_state
     elif [ "$name" = reward_only ]; then key=topology_reward
     elif [ "$name" = discount_only ]; then key=dynamic_discount
     fi
     if [ -n "$key" ]; then  # MAPPO with one of the three TA-MAPPO switches on
       cfg=$work/$name.yaml algo=mappo
-      "$PY" -c "import yaml; d = yaml.safe_load(open('configs/train_medium_gpu.yaml')); d['mappo']['$key'] = True; yaml.safe_dump(d, open('$cfg', 'w'))" \
+      "$PY" -c "import yaml; d = yaml.safe_load(open('tamarl_jax/configs/train_medium_gpu.yaml')); d['mappo']['$key'] = True; yaml.safe_dump(d, open('$cfg', 'w'))" \
         || { echo "could not write $cfg" >&2; exit 1; }
     fi
     "$PY" -m tamarl_jax.cli train --config "$cfg" --algo "$algo" --steps "$STEPS" --time-budget "$BUDGET" \

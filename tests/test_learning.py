@@ -13,9 +13,9 @@ from tamarl_jax.train.evaluate import evaluate_scripted
 from tamarl_jax.train.runner import evaluator, seed_keys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
+TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 
-# configs/train_tiny.yaml (2 arms, 1 target, no obstacles) with one control step per schedule
+# train_tiny.yaml (2 arms, 1 target, no obstacles) with one control step per schedule
 # step, so a process needs its tip held for 6, 6 and 1 control steps, and a 120-step (6 s)
 # window; 1 seed x 32 envs x 16 steps per update, minibatch 256, lr 1e-3. Measured (2-core CPU,
 # JAX 0.10.2): the trained deterministic policy completes 22.9 % of the processes on the 16

@@ -15,7 +15,7 @@ from tamarl_jax.algos import networks as nets
 from tamarl_jax.algos.mappo import Batch, ConfigError, _optimizer, ppo_loss, ppo_update
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
+TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 
 
 def gae_reference(r, v, d, g, last, lam):

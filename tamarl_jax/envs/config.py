@@ -14,7 +14,7 @@ from typing import Any, Optional
 
 import yaml
 
-CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "configs")
+CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")  # package data
 
 
 SCHEDULER_RULES = ("nearest", "no_cross", "shape_check")

@@ -23,7 +23,8 @@ class RunConfig:
     checkpoint and progress granularity). eval_every: evaluate every this many updates (a
     multiple of chunk_updates; 0 = only at the end). eval_episodes / eval_seed: the fixed
     evaluation layouts. gif: write a rollout GIF of seed 0 after the final evaluation.
-    gif_frames: at most this many frames. keep_checkpoints: checkpoints kept on disk.
+    gif_frames: frames of the GIF, chosen where the arms move (see ``envs.render``).
+    tensorboard: also write TensorBoard event files to ``<out>/tensorboard``. keep_checkpoints: checkpoints kept on disk.
     max_wall_s: wall-clock budget [s] of one invocation (initialisation and compilation included):
     no new chunk starts once it is spent; the run then evaluates, writes its results with the
     number of updates done, and can be continued with ``--resume`` (0 = no budget)."""
@@ -37,14 +38,15 @@ class RunConfig:
     gif: bool = True
     gif_frames: int = 40
     keep_checkpoints: int = 2
+    tensorboard: bool = False
     max_wall_s: float = 0.0
 
     def validate(self) -> "RunConfig":
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name == "gif":
+            if f.name in ("gif", "tensorboard"):
                 if not isinstance(v, bool):
-                    raise TrainConfigError(f"run.gif must be true or false, got {v!r}")
+                    raise TrainConfigError(f"run.{f.name} must be true or false, got {v!r}")
                 continue
             if f.name == "max_wall_s":
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
@@ -110,10 +112,40 @@ def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, upd
     return mcfg, rcfg
 
 
-def load_config(path: str, **overrides) -> tuple[MAPPOConfig, RunConfig]:
-    """Parse and validate a training YAML; ``overrides`` as in ``from_dict``."""
-    if not os.path.exists(path):
-        raise TrainConfigError(f"config file not found: {path}")
+DEFAULT_CONFIG = "simple"
+
+
+def config_names() -> list[str]:
+    """Names of the training configs shipped with the package (``tamarl_jax/configs/train_<name>.yaml``)."""
+    from tamarl_jax.envs.config import CONFIG_DIR
+
+    return sorted(f[len("train_"):-len(".yaml")] for f in os.listdir(CONFIG_DIR)
+                  if f.startswith("train_") and f.endswith(".yaml"))
+
+
+def resolve_config(name_or_path: str) -> str:
+    """Path of a training config given as a YAML path, or as the name of a shipped one
+    (``simple`` or ``train_simple`` -> ``tamarl_jax/configs/train_simple.yaml``), so that
+    ``tamarl train --config simple`` works from any directory."""
+    from tamarl_jax.envs.config import CONFIG_DIR
+
+    if os.path.exists(name_or_path):
+        return name_or_path
+    name = os.path.basename(name_or_path)
+    name = name[:-len(".yaml")] if name.endswith(".yaml") else name
+    name = name[len("train_"):] if name.startswith("train_") else name
+    if os.sep not in name_or_path.rstrip(os.sep) or name_or_path.startswith("configs" + os.sep):
+        shipped = os.path.join(CONFIG_DIR, f"train_{name}.yaml")
+        if os.path.exists(shipped):
+            return shipped
+    raise TrainConfigError(f"config file not found: {name_or_path} (give a YAML path, or the name of a shipped "
+                           f"config: {', '.join(config_names())})")
+
+
+def load_config(path: str = DEFAULT_CONFIG, **overrides) -> tuple[MAPPOConfig, RunConfig]:
+    """Parse and validate a training YAML (a path or a shipped config's name, see
+    ``resolve_config``); ``overrides`` as in ``from_dict``."""
+    path = resolve_config(path)
     with open(path) as f:
         try:
             data = yaml.safe_load(f) or {}

@@ -1,5 +1,5 @@
 # One-hour TA-MAPPO run on the simple scenario (with its entanglement pressure) for a 2-core CPU:
-# configs/train_simple.yaml with 3 seeds, an initial log std of -1 (the widest exploration noise
+# tamarl_jax/configs/train_simple.yaml with 3 seeds, an initial log std of -1 (the widest exploration noise
 # that leaves the hold rule's work intact, docs/training.md) and a 60-minute wall-clock budget
 # (compile included). Measured: 1,100 updates, 58 % deterministic and 57 % stochastic evaluation
 # completion (docs/training.md).

@@ -1,6 +1,6 @@
 # TA-MAPPO on the simple scenario sized for one H100 / H200: 4 seeds x 256 envs x 32 steps per
 # update (32,768 arm transitions per seed and update). Table 3 hyperparameters except lr (3e-4,
-# as configs/train_simple.yaml) and the minibatch (2048 instead of 128: 16 minibatches per
+# as tamarl_jax/configs/train_simple.yaml) and the minibatch (2048 instead of 128: 16 minibatches per
 # epoch rather than 256, so each update takes a PPO-sized number of steps on a GPU-sized batch).
 # Stops after 15 minutes of wall time (run.max_wall_s) or 2000 updates, whichever comes first.
 # Not yet run on a GPU.

@@ -1,6 +1,6 @@
 # TA-MAPPO against MAPPO on the medium scenario (6 arms, Tasks 1-6, entanglement pressure), sized
 # for one H100 / H200: 5 seeds x 256 envs x 32 steps per update, minibatch 2048 (as
-# configs/train_simple_gpu.yaml), evaluation on 32 fixed layouts per seed so that an entanglement
+# tamarl_jax/configs/train_simple_gpu.yaml), evaluation on 32 fixed layouts per seed so that an entanglement
 # rate is resolved to 3 %. bench/gpu_suite.sh claim runs both algorithms at equal env steps.
 algo: ta_mappo
 scenario: medium
