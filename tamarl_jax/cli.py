@@ -28,7 +28,9 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tamarl", description="Train and evaluate MAPPO / TA-MAPPO on the soft-arm env.")
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train several seeds under vmap, checkpointing between chunks")
-    t.add_argument("--config", required=True, help="training YAML, e.g. configs/train_simple.yaml")
+    t.add_argument("--config", default="simple",
+                   help="training YAML path, or the name of a shipped config: simple (default), simple_hour, "
+                        "simple_gpu, medium_gpu, tiny")
     t.add_argument("--algo", choices=ALGOS, help="override the config's algo")
     t.add_argument("--seeds", type=_positive("--seeds"), help="number of seeds trained together")
     t.add_argument("--steps", type=_positive("--steps"),
@@ -37,9 +39,14 @@ def parser() -> argparse.ArgumentParser:
                    help="wall-clock budget of this invocation (sets run.max_wall_s): no chunk starts after it")
     t.add_argument("--out", default="runs/train", help="output directory (default runs/train)")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    t.add_argument("--force", action="store_true",
+                   help="start afresh even if --out holds a run (its checkpoints and output files are replaced)")
+    t.add_argument("--tensorboard", action="store_true",
+                   help="also write TensorBoard event files to OUT/tensorboard (sets run.tensorboard)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar (the per-chunk lines remain)")
     e = sub.add_parser("eval", help="evaluate the latest checkpoint of a run, or a scripted baseline, on the fixed evaluation layouts")
     who = e.add_mutually_exclusive_group(required=True)
-    who.add_argument("--checkpoint", help="run directory (or its checkpoints/ folder)")
+    who.add_argument("--checkpoint", help="run directory, its checkpoints/ folder, or one step folder (checkpoints/80)")
     who.add_argument("--policy", choices=BASELINES,
                      help="scripted baseline: reach (topology-blind reach controller, nearest-arm scheduler), "
                           "no_cross (the same controller, a scheduler that never sends an arm across another) or "
@@ -47,6 +54,7 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--scenario", default="simple", help="scenario of --policy (name or YAML path, default simple)")
     e.add_argument("--episodes", type=_positive("--episodes"), help="evaluation layouts (default: the run's; 32 for --policy)")
     e.add_argument("--seed", type=int, help="evaluation layout seed (default: the run's; 12345 for --policy)")
+    e.add_argument("--step", type=int, help="update of the checkpoint to evaluate (default: the latest, or the step folder's)")
     e.add_argument("--out", help="write the evaluation JSON here")
     c = sub.add_parser("compare", help="plot finished runs side by side: learning curves and final metrics with 95 %% confidence intervals over seeds")
     c.add_argument("runs", nargs="+", help="run directories written by tamarl train")
@@ -66,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
             from tamarl_jax.train.runner import run_training
 
             mcfg, rcfg = load_config(args.config, algo=args.algo, seeds=args.seeds)
+            if args.resume and args.force:
+                raise TrainConfigError("--resume continues the run in --out and --force replaces it: give one of them")
+            if args.tensorboard:
+                rcfg = dataclasses.replace(rcfg, tensorboard=True)
             if args.time_budget is not None:
                 if not args.time_budget > 0:
                     raise TrainConfigError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")
@@ -73,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.steps is not None:
                 per = mcfg.num_envs * mcfg.rollout_len
                 mcfg = dataclasses.replace(mcfg, num_updates=max(1, math.ceil(args.steps / per))).validate()
-            run_training(mcfg, rcfg, args.out, resume=args.resume, log=lambda s: print(s, flush=True))
+            run_training(mcfg, rcfg, args.out, resume=args.resume, force=args.force, log=lambda s: print(s, flush=True),
+                         progress_bar=not args.no_progress and sys.stdout.isatty())
         elif args.command == "compare":
             from tamarl_jax.train.plots import compare_runs
 
@@ -93,10 +106,13 @@ def main(argv: list[str] | None = None) -> int:
             from tamarl_jax.train.runner import evaluate_checkpoint, evaluate_baseline
 
             if args.policy:
+                if args.step is not None:
+                    raise TrainConfigError("--step selects a checkpoint of a run: use it with --checkpoint, not --policy")
                 res = evaluate_baseline(args.policy, args.scenario, args.episodes or 32,
                                         12345 if args.seed is None else args.seed, log=lambda s: print(s, flush=True))
             else:
-                res = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, log=lambda s: print(s, flush=True))
+                res = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, log=lambda s: print(s, flush=True),
+                                          step=args.step)
             if args.out:
                 os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
                 with open(args.out, "w") as f:

@@ -15,7 +15,7 @@ from tamarl_jax.train import checkpoint as ckpt
 from tamarl_jax.train.runner import seed_keys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
+TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -86,11 +86,31 @@ def test_resume_reproduces_uninterrupted_run(tmp_path, short_tiny):
     assert [r["loss"] for r in ra] == [r["loss"] for r in rc]
 
 
+def _tensorboard_scalars(directory) -> dict:
+    """{tag: [(step, value), ...]} read back from the TFRecord event files in ``directory``."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    out = {}
+    for f in sorted(directory.iterdir()):
+        data = f.read_bytes()
+        i = 0
+        while i < len(data):
+            (n,) = struct.unpack("<Q", data[i:i + 8])
+            ev = event_pb2.Event.FromString(data[i + 12:i + 12 + n])
+            i += 12 + n + 4
+            for v in ev.summary.value:
+                out.setdefault(v.tag, []).append((ev.step, v.simple_value))
+    return out
+
+
 def test_cli_train_and_eval_end_to_end(tmp_path, capsys, short_tiny):
     out = tmp_path / "run"
-    assert main(["train", "--config", short_tiny, "--out", str(out), "--steps", "128"]) == 0
+    assert main(["train", "--config", short_tiny, "--out", str(out), "--steps", "128", "--tensorboard"]) == 0
     text = capsys.readouterr().out
-    assert "update 2/2" in text and "final eval" in text
+    assert "update 2/2" in text
+    assert "final evaluation: 2 layouts (seed 12345) x 2 seeds, deterministic and stochastic policy" in text
     for f in ("metrics.csv", "evals.csv", "results.json", "reward_curve.png", "rollout.gif"):
         assert (out / f).stat().st_size > 0, f
     assert (out / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -103,14 +123,48 @@ def test_cli_train_and_eval_end_to_end(tmp_path, capsys, short_tiny):
     parts = [fe[f"reward_{t}"]["per_seed"] for t in ("local", "precision", "safety", "collab", "topo_local")]
     np.testing.assert_allclose(np.sum(parts, axis=0), fe["eval_reward"]["per_seed"], rtol=1e-4, atol=1e-4)
     assert all(v <= 0 for v in fe["reward_topo_local"]["per_seed"] + fe["reward_safety"]["per_seed"])
+    # the labelled summary: one row per metric, deterministic and stochastic mean +- std over seeds
+    c = fe["completion_rate"]
+    cell = f"{c['mean']:.1f} +- {c['std']:.1f} %"
+    from tamarl_jax.train.report import LABEL_WIDTH
+
+    assert f"  {'completion':{LABEL_WIDTH}s}{cell:>18s}" in text
+    assert "C3 shape violations /episode" in text and "train_reward" not in text
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [int(r["update"]) for r in rows] == [1, 1, 2, 2] and [int(r["seed"]) for r in rows] == [0, 1, 0, 1]
+    ev_rows = list(csv.DictReader(open(out / "evals.csv")))  # one row per (update, seed), plain numbers
+    assert [(int(r["update"]), int(r["seed"])) for r in ev_rows] == [(2, 0), (2, 1)]
+    assert [float(r["completion_rate"]) for r in ev_rows] == c["per_seed"]
+    # TensorBoard: every update's training scalars and the final evaluation, indexed by env steps
+    tb = _tensorboard_scalars(out / "tensorboard")
+    assert [s for s, _ in tb["train/loss"]] == [64, 128]
+    np.testing.assert_allclose(tb["train/loss"][1][1], np.mean([float(r["loss"]) for r in rows[2:]]), rtol=1e-6)
+    assert tb["eval/completion_rate"] == [(128, pytest.approx(c["mean"], rel=1e-6))]
+    assert tb["eval_stochastic/completion_rate"][0][1] == pytest.approx(fe["stochastic_completion_rate"]["mean"], rel=1e-6)
     assert ckpt.latest_step(str(out / "checkpoints")) == 2
-    ev = tmp_path / "eval.json"
-    assert main(["eval", "--checkpoint", str(out), "--out", str(ev)]) == 0
-    got = json.loads(ev.read_text())
-    assert got["update"] == 2
-    assert got["eval_reward"] == res["final_eval"]["eval_reward"]["per_seed"]
+
+    # a second run into the same directory is refused unless --resume or --force
+    assert main(["train", "--config", short_tiny, "--out", str(out), "--steps", "128"]) == 2
+    err = capsys.readouterr().err
+    assert f"{out} already holds a run (checkpoints up to update 2); pass --resume" in err and "--force" in err
+    assert main(["train", "--config", short_tiny, "--out", str(out), "--resume", "--force"]) == 2
+    assert "give one of them" in capsys.readouterr().err
+
+    # evaluation from the run directory, its checkpoints/ folder, a step folder, or --step
+    evals = []
+    for i, where in enumerate([[str(out)], [str(out / "checkpoints")], [str(out / "checkpoints" / "2")],
+                               [str(out), "--step", "2"]]):
+        ev = tmp_path / f"eval{i}.json"
+        assert main(["eval", "--checkpoint", *where, "--out", str(ev)]) == 0
+        evals.append(json.loads(ev.read_text()))
+    assert all(e["update"] == 2 and e["eval_reward"] == fe["eval_reward"]["per_seed"] for e in evals)
+    assert "completion" in capsys.readouterr().out
+    assert main(["eval", "--checkpoint", str(out), "--step", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "no checkpoint of update 1 in" in err and "it holds updates [2]" in err
+    assert main(["eval", "--checkpoint", str(out / "checkpoints" / "2"), "--step", "1"]) == 2
+    assert "is the checkpoint of update 2, but --step 1 was given" in capsys.readouterr().err
+
     fig = tmp_path / "cmp.png"
     assert main(["compare", str(out), str(out), "--labels", "a,b", "--out", str(fig)]) == 0
     text = capsys.readouterr().out
@@ -120,6 +174,41 @@ def test_cli_train_and_eval_end_to_end(tmp_path, capsys, short_tiny):
     assert "labels: 2 given for 1 run directories" in capsys.readouterr().err
     assert main(["compare", str(tmp_path), "--out", str(fig)]) == 2
     assert "no metrics.csv" in capsys.readouterr().err
+
+    # the experiments notebook, in a real kernel, on this run
+    from tests.notebook import run_notebook, text_output
+
+    nb_out = text_output(run_notebook("experiments.ipynb", tmp_path, env={"TAMARL_RUNS": str(tmp_path)}))
+    from tamarl_jax.train.stats import mean_ci
+
+    m, lo, hi = mean_ci(c["per_seed"])
+    assert "1 finished runs under" in nb_out and f"completion % {m:.1f} [{lo:.1f}, {hi:.1f}]" in nb_out
+    assert (tmp_path / "experiments_compare.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # --force replaces the run
+    assert main(["train", "--config", short_tiny, "--out", str(out), "--steps", "128", "--force"]) == 0
+    assert not (out / "tensorboard").exists()
+    assert json.loads((out / "results.json").read_text())["final_eval"] == fe
+
+
+def test_shipped_configs_are_found_by_name_from_any_directory(tmp_path, monkeypatch):
+    from tamarl_jax.cli import parser
+    from tamarl_jax.train.config import config_names, resolve_config
+
+    monkeypatch.chdir(tmp_path)
+    names = config_names()
+    assert {"simple", "tiny", "simple_hour"} <= set(names)
+    for form in ("simple", "train_simple", "train_simple.yaml", "configs/train_simple.yaml"):
+        path = resolve_config(form)
+        assert os.path.isabs(path) and path.endswith(os.path.join("tamarl_jax", "configs", "train_simple.yaml"))
+    mcfg, rcfg = load_config()  # the default: what `tamarl train` trains
+    assert (mcfg, rcfg) == load_config(TINY.replace("train_tiny", "train_simple"))
+    with pytest.raises(ValueError, match="give a YAML path, or the name of a shipped config: " + ", ".join(names)):
+        resolve_config("simpel")
+    (tmp_path / "simple").write_text("algo: mappo\n")  # a file of that name in the working directory wins
+    assert load_config("simple")[0].algo == "mappo"
+    train_help = parser()._subparsers._group_actions[0].choices["train"].format_help()
+    assert all(n in " ".join(train_help.split()) for n in names)
 
 
 def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
@@ -142,7 +231,13 @@ def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
     assert main(["train", "--config", TINY, "--time-budget", "-5", "--out", str(tmp_path / "o")]) == 2
     assert "--time-budget must be a positive number of seconds" in capsys.readouterr().err
     assert main(["eval", "--checkpoint", str(tmp_path / "nothing")]) == 2
-    assert "no checkpoint" in capsys.readouterr().err
+    assert f"no such directory: {tmp_path / 'nothing'}" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["eval", "--checkpoint", str(tmp_path / "empty")]) == 2
+    assert f"no checkpoint in {tmp_path / 'empty' / 'checkpoints'} (give a run directory" in capsys.readouterr().err
+    assert not (tmp_path / "empty" / "checkpoints").exists()
+    assert main(["eval", "--policy", "reach", "--step", "3"]) == 2
+    assert "--step selects a checkpoint of a run" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 
@@ -156,7 +251,7 @@ def test_cli_prints_nothing_from_its_imports(tmp_path):
     out = subprocess.run([sys.executable, "-m", "tamarl_jax.cli", "train", "--config", str(tmp_path / "none.yaml")],
                          capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert out.returncode == 2 and out.stdout == ""
-    assert out.stderr.endswith(f"tamarl train: error: config file not found: {tmp_path / 'none.yaml'}\n")
+    assert out.stderr.startswith(f"tamarl train: error: config file not found: {tmp_path / 'none.yaml'} (give")
     assert "warp" not in out.stderr.lower()
 
 

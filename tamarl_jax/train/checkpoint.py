@@ -32,6 +32,13 @@ def latest_step(directory: str) -> int | None:
     return manager(directory).latest_step()
 
 
+def all_steps(directory: str) -> list[int]:
+    """The steps of the checkpoints in ``directory``, ascending ([] when there is none)."""
+    if not os.path.isdir(directory):
+        return []
+    return sorted(manager(directory).all_steps())
+
+
 def restore_meta(directory: str, step: int | None = None) -> dict:
     """The JSON metadata of checkpoint ``step`` (default: the latest)."""
     mgr = manager(directory)

@@ -83,6 +83,22 @@ def _per_update_ci(rows: list[dict], key: str, reps: int = 2_000) -> tuple[np.nd
     return steps, est[:, 0], est[:, 1], est[:, 2]
 
 
+def read_evals(path: str) -> list[dict]:
+    """The evaluations of a run's evals.csv, in order: {"update", "env_steps", metric: [value per
+    seed]}. The file holds one row per (update, seed); files of earlier versions, with one row per
+    update and the per-seed values as JSON lists, read the same."""
+    rows = _read_csv(path)
+    if rows and "seed" not in rows[0]:
+        return [{k: (json.loads(v) if v.startswith("[") else float(v)) for k, v in r.items()} for r in rows]
+    out: dict[int, dict] = {}
+    for r in rows:
+        e = out.setdefault(int(r["update"]), {"update": int(r["update"]), "env_steps": float(r["env_steps"])})
+        for k, v in r.items():
+            if k not in ("update", "env_steps", "seed"):
+                e.setdefault(k, []).append(float(v))
+    return [out[u] for u in sorted(out)]
+
+
 FINAL_METRICS = (("completion_rate", "completion"), ("entanglement_rate", "entanglement"), ("idle_rate", "idle"))
 
 
@@ -118,15 +134,15 @@ def compare_runs(path: str, run_dirs: list[str], labels: list[str] | None = None
         (line,) = a1.plot(x, m, label=lab)
         color = line.get_color()
         a1.fill_between(x, lo, hi, alpha=0.25, color=color)
-        ev = _read_csv(os.path.join(d, "evals.csv"))
+        ev = read_evals(os.path.join(d, "evals.csv"))
         xs = np.array([float(e["env_steps"]) for e in ev])
-        comp = np.array([mean_ci(json.loads(e["completion_rate"]), reps=2_000) for e in ev]).reshape(-1, 3)
+        comp = np.array([mean_ci(e["completion_rate"], reps=2_000) for e in ev]).reshape(-1, 3)
         a2.plot(xs, comp[:, 0], marker="o", label=lab, color=color)
         a2.fill_between(xs, comp[:, 1], comp[:, 2], alpha=0.25, color=color)
         last = ev[-1]
-        res = {"seeds": len(json.loads(last["completion_rate"]))}
+        res = {"seeds": len(last["completion_rate"])}
         for k in [k for k, _ in FINAL_METRICS] + ["eval_reward"]:
-            mk, lk, hk = mean_ci(json.loads(last[k]))
+            mk, lk, hk = mean_ci(last[k])
             res[k], res[k + "_ci"] = mk, [lk, hk]
         summary[lab] = res
         pos = np.arange(len(FINAL_METRICS)) + (i - (len(run_dirs) - 1) / 2) * width

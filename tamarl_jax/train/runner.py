@@ -16,6 +16,8 @@ import numpy as np
 from tamarl_jax.algos.mappo import MAPPOConfig, Trainer, make_train
 from tamarl_jax.train import checkpoint as ckpt
 from tamarl_jax.train import plots
+from tamarl_jax.train.progress import Progress, fmt_s
+from tamarl_jax.train.report import summary_lines
 from tamarl_jax.train.config import RunConfig, TrainConfigError, from_dict, to_dict
 from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, make_trajectory, summarize, unstack
 
@@ -87,12 +89,6 @@ def _rows(metrics: dict) -> list[dict]:
     return rows
 
 
-def _fmt_s(seconds: float) -> str:
-    """``seconds`` as e.g. "1h02m", "4m05s" or "12s"."""
-    s = int(round(seconds))
-    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
-
-
 def _nanmean(xs) -> float:
     xs = [x for x in xs if not math.isnan(x)]
     return float(np.mean(xs)) if xs else float("nan")
@@ -109,16 +105,56 @@ def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int, with_traj:
     return summ, traj
 
 
-def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = False,
-                 log: Callable[[str], None] = print, clock: Callable[[], float] = time.perf_counter) -> dict:
+OUTPUTS = ("metrics.csv", "evals.csv", "results.json", "reward_curve.png", "rollout.gif")
+
+
+class RunExistsError(TrainConfigError):
+    """The output directory already holds a run and neither resume nor force was given."""
+
+
+def _claim_output(out: str, ck_dir: str, resume: bool, force: bool) -> None:
+    """Refuse to start a fresh run over an existing one unless ``force`` (which then removes the
+    old checkpoints, event files and output files; other files in ``out`` are kept)."""
+    if resume:
+        return
+    step = ckpt.latest_step(ck_dir)
+    found = [f for f in OUTPUTS if os.path.exists(os.path.join(out, f))]
+    if step is None and not found:
+        return
+    what = f"checkpoints up to update {step}" if step is not None else ", ".join(found)
+    if not force:
+        raise RunExistsError(f"{out} already holds a run ({what}); pass --resume to continue it, --force to "
+                             f"replace it, or choose another --out")
+    import shutil
+
+    for d in (ck_dir, os.path.join(out, "tensorboard")):
+        shutil.rmtree(d, ignore_errors=True)
+    for f in found:
+        os.remove(os.path.join(out, f))
+
+
+def _eval_rows(e: dict) -> list[dict]:
+    """evals.csv rows of one evaluation: one per seed, every metric a number."""
+    n = len(next(v for v in e.values() if isinstance(v, list)))
+    return [{**{k: v for k, v in e.items() if not isinstance(v, list)}, "seed": i,
+             **{k: v[i] for k, v in e.items() if isinstance(v, list)}} for i in range(n)]
+
+
+def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = False, force: bool = False,
+                 log: Callable[[str], None] = print, clock: Callable[[], float] = time.perf_counter,
+                 progress_bar: bool = False) -> dict:
     """Train ``rcfg.seeds`` seeds of ``mcfg`` into ``out`` (checkpoints/, metrics.csv,
-    evals.csv, results.json, reward_curve.png, rollout.gif); with ``resume`` continue from
-    the latest checkpoint in ``out`` (num_updates may differ from the checkpointed run's, to
-    extend it; every other algorithm field and the seeds must match). Returns the results.json
-    payload. ``clock`` (seconds) measures wall time and the ``rcfg.max_wall_s`` budget."""
+    evals.csv, results.json, reward_curve.png, rollout.gif, tensorboard/ with
+    ``rcfg.tensorboard``); with ``resume`` continue from the latest checkpoint in ``out``
+    (num_updates may differ from the checkpointed run's, to extend it; every other algorithm
+    field and the seeds must match). A fresh run into a directory that already holds one is
+    refused (``RunExistsError``) unless ``force``. Returns the results.json payload. ``clock``
+    (seconds) measures wall time and the ``rcfg.max_wall_s`` budget; ``progress_bar`` draws a
+    tqdm bar over updates (for terminals) besides the ``log`` lines."""
     t_call = clock()
-    os.makedirs(out, exist_ok=True)
     ck_dir = os.path.join(out, "checkpoints")
+    _claim_output(out, ck_dir, resume, force)
+    os.makedirs(out, exist_ok=True)
     cfg_dict = to_dict(mcfg, rcfg)
     b = build(mcfg)
     keys = seed_keys(rcfg)
@@ -136,23 +172,37 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
         history, evals, wall_before = meta["history"], meta["evals"], meta["wall_s"]
         log(f"resumed from update {step}")
     else:
+        log(f"initialising {rcfg.seeds} seeds x {mcfg.num_envs} environments of {mcfg.scenario} "
+            f"(the first call compiles the resets) ...")
         state = b.init(keys)
+    tb = None
+    if rcfg.tensorboard:
+        from tamarl_jax.train.tblog import TensorBoardLog
+
+        tb = TensorBoardLog(os.path.join(out, "tensorboard"))
     mgr = ckpt.manager(ck_dir, rcfg.keep_checkpoints)
     total = mcfg.num_updates
     done_updates = int(np.asarray(state.update)[0])
+    steps_per_update = mcfg.num_envs * mcfg.rollout_len
     t0 = clock()
     log(f"training {mcfg.algo} on {mcfg.scenario}: {rcfg.seeds} seeds x {mcfg.num_envs} envs x {mcfg.rollout_len} "
         f"steps, {total} updates, devices {jax.devices()}")
+    bar = Progress(log, total, done_updates, bar=progress_bar)
     stopped, first = None, None
     while done_updates < total:
         if rcfg.max_wall_s and clock() - t_call >= rcfg.max_wall_s:
             stopped = f"time budget run.max_wall_s = {rcfg.max_wall_s:g} s reached after update {done_updates}"
-            log(f"stopping: {stopped}")
+            bar.line(f"stopping: {stopped}")
             break
         n = min(rcfg.chunk_updates, total - done_updates)
+        if n not in b.chunks:
+            bar.line(f"compiling the training program ({n} updates per chunk; the first chunk's time includes it) ...")
+        t_chunk = clock()
         state, metrics = b.chunk(n)(state)
         rows = _rows(jax.device_get(metrics))
         history.extend(rows)
+        if tb is not None:
+            tb.updates(rows)
         done_updates = int(np.asarray(state.update)[0])
         last = [r for r in rows if r["update"] == done_updates]
         wall = wall_before + clock() - t0
@@ -162,44 +212,58 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
                     if not math.isnan(ret) else "no training episode ended in this chunk")
         if first is None:
             first = (clock(), done_updates)  # the first chunk's time includes the compile
-            eta = ""
+            eta, rate, left = "", None, None
         else:
             per_update = (clock() - first[0]) / (done_updates - first[1])
             left = per_update * (total - done_updates)
             if rcfg.max_wall_s:
                 left = min(left, max(rcfg.max_wall_s - (clock() - t_call), 0.0))
-            eta = f"  training left {_fmt_s(left)}"
-        log(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s{eta}  {episodes}")
+            rate = n * steps_per_update / max(clock() - t_chunk, 1e-9)
+            eta = f"  {rate:,.0f} env steps/s per seed  training left {fmt_s(left)}"
+        bar.advance(n, rate, left)
+        bar.line(f"update {done_updates}/{total}  env steps/seed {int(last[0]['env_steps'])}  wall {wall:.1f}s{eta}  "
+                 f"{episodes}")
         if rcfg.eval_every and done_updates % rcfg.eval_every == 0 and done_updates < total:
+            bar.line(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds))
             summ, _ = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
             evals.append({"update": done_updates, "env_steps": int(last[0]["env_steps"]), **summ})
-            log(f"  eval: reward {np.mean(summ['eval_reward']):.3f}  completion {np.mean(summ['completion_rate']):.1f}%  "
-                f"entanglement {np.mean(summ['entanglement_rate']):.1f}%  idle {np.mean(summ['idle_rate']):.1f}%  "
-                f"(stochastic: completion {np.mean(summ['stochastic_completion_rate']):.1f}%  "
-                f"entanglement {np.mean(summ['stochastic_entanglement_rate']):.1f}%)")
+            if tb is not None:
+                tb.evaluation(int(last[0]["env_steps"]), summ)
+            bar.line(f"  eval: reward {np.mean(summ['eval_reward']):.3f}  completion {np.mean(summ['completion_rate']):.1f}%  "
+                     f"entanglement {np.mean(summ['entanglement_rate']):.1f}%  idle {np.mean(summ['idle_rate']):.1f}%  "
+                     f"(stochastic: completion {np.mean(summ['stochastic_completion_rate']):.1f}%  "
+                     f"entanglement {np.mean(summ['stochastic_entanglement_rate']):.1f}%)")
         ckpt.save(mgr, done_updates, state, {"config": cfg_dict, "update": done_updates, "history": history,
                                              "evals": evals, "wall_s": wall})
+    bar.close()
     train_wall = wall_before + clock() - t0
+    log(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds, final=True))
     summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed, with_traj=rcfg.gif)
+    env_steps = int(np.asarray(state.env_steps)[0])
     evals = [e for e in evals if e["update"] != done_updates]
-    evals.append({"update": done_updates, "env_steps": int(np.asarray(state.env_steps)[0]), **summ})
-    log(f"final eval ({rcfg.eval_episodes} layouts, seed {rcfg.eval_seed}): "
-        + "  ".join(f"{k} {np.mean(v):.3f}+-{np.std(v):.3f}" for k, v in summ.items()))
+    evals.append({"update": done_updates, "env_steps": env_steps, **summ})
+    if tb is not None:
+        tb.evaluation(env_steps, summ)
+        tb.close()
+    for line in summary_lines(summ, f"final evaluation after {done_updates} updates ({env_steps:,} env steps per seed): "
+                                    f"{rcfg.eval_episodes} layouts (seed {rcfg.eval_seed}) x {rcfg.seeds} seeds, "
+                                    f"mean +- std over seeds"):
+        log(line)
     plots.write_csv(os.path.join(out, "metrics.csv"), history)
-    plots.write_csv(os.path.join(out, "evals.csv"), [{k: (json.dumps(v) if isinstance(v, list) else v)
-                                                      for k, v in e.items()} for e in evals])
+    plots.write_csv(os.path.join(out, "evals.csv"), [r for e in evals for r in _eval_rows(e)])
     plots.reward_curve(os.path.join(out, "reward_curve.png"), history,
                        title=f"{mcfg.algo} / {mcfg.scenario}: training episode return")
     files = ["metrics.csv", "evals.csv", "results.json", "reward_curve.png", "checkpoints/"]
     if rcfg.gif:
-        env = b.trainer.env
-        every = max(1, env.max_episode_steps // rcfg.gif_frames)
         from tamarl_jax.envs.render import save_rollout
 
-        save_rollout(env, unstack(traj, every), os.path.join(out, "rollout.gif"))
+        log("rendering rollout.gif (seed 0, evaluation layout 0, deterministic policy) ...")
+        save_rollout(b.trainer.env, unstack(traj), os.path.join(out, "rollout.gif"), frames=rcfg.gif_frames)
         files.append("rollout.gif")
+    if tb is not None:
+        files.append("tensorboard/")
     results = {"config": cfg_dict, "updates": done_updates, "updates_planned": total, "stopped_early": stopped,
-               "env_steps_per_seed": int(np.asarray(state.env_steps)[0]),
+               "env_steps_per_seed": env_steps,
                "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
                "final_eval": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": v}
                               for k, v in summ.items()},
@@ -207,6 +271,13 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     plots.write_json(os.path.join(out, "results.json"), results)
     log(f"wrote {', '.join(files)} to {out}")
     return results
+
+
+def _eval_notice(mcfg: MAPPOConfig, episodes: int, seed: int, seeds: int, final: bool = False) -> str:
+    """The line printed before an evaluation (which compiles on its first call)."""
+    first = (_key(mcfg), episodes, seed, False) not in _EVALUATORS
+    return (f"{'final ' if final else ''}evaluation: {episodes} layouts (seed {seed}) x {seeds} seeds, deterministic and "
+            f"stochastic policy{', compiling' if first else ''} ...")
 
 
 def evaluate_baseline(policy: str, scenario: str, episodes: int, seed: int,
@@ -217,27 +288,56 @@ def evaluate_baseline(policy: str, scenario: str, episodes: int, seed: int,
 
     env, pol = make_baseline(policy, scenario)
     log(f"evaluating {policy} on {scenario}: {episodes} layouts (seed {seed}), compiling ...")
+    t = time.perf_counter()
     summ = summarize(evaluate_scripted(env, pol, episodes, seed))
-    log(f"{policy} on {scenario}:")
-    for k, v in summ.items():
-        log(f"  {k:18s} {np.mean(v):10.4f}")
+    for line in summary_lines(summ, f"{policy} on {scenario} ({time.perf_counter() - t:.0f} s):"):
+        log(line)
     return {"policy": policy, "scenario": scenario, "episodes": episodes, "eval_seed": seed, **summ}
 
 
+def checkpoint_location(path: str, step: int | None = None) -> tuple[str, int]:
+    """(checkpoints folder, step) named by a run directory, its ``checkpoints/`` folder or one
+    step folder (``checkpoints/80``), and ``step`` (default: the step folder's, else the latest).
+    Raises FileNotFoundError naming what was looked for and the steps that exist."""
+    p = os.path.normpath(path)
+    if not os.path.isdir(p):
+        raise FileNotFoundError(f"no such directory: {path}")
+    base, parent = os.path.basename(p), os.path.dirname(p)
+    if base.isdigit() and ckpt.latest_step(parent) is not None:
+        ck_dir, named = parent, int(base)
+        if step is not None and step != named:
+            raise FileNotFoundError(f"{path} is the checkpoint of update {named}, but --step {step} was given")
+        step = named
+    elif base == "checkpoints":
+        ck_dir = p
+    else:
+        ck_dir = os.path.join(p, "checkpoints")
+    steps = ckpt.all_steps(ck_dir)
+    if not steps:
+        raise FileNotFoundError(f"no checkpoint in {ck_dir} (give a run directory written by tamarl train, its "
+                                f"checkpoints/ folder or one of its step folders)")
+    if step is None:
+        step = steps[-1]
+    if step not in steps:
+        raise FileNotFoundError(f"no checkpoint of update {step} in {ck_dir}; it holds updates {steps}")
+    return ck_dir, step
+
+
 def evaluate_checkpoint(directory: str, episodes: int | None = None, seed: int | None = None,
-                        log: Callable[[str], None] = print) -> dict:
-    """Evaluate the latest checkpoint of a run directory (or its checkpoints/ folder)."""
-    ck_dir = directory if os.path.basename(os.path.normpath(directory)) == "checkpoints" else os.path.join(directory, "checkpoints")
-    if ckpt.latest_step(ck_dir) is None:
-        raise FileNotFoundError(f"no checkpoint in {ck_dir}")
-    meta = ckpt.restore_meta(ck_dir)
+                        log: Callable[[str], None] = print, step: int | None = None) -> dict:
+    """Evaluate one checkpoint of a run (see ``checkpoint_location`` for the path forms; default
+    the latest) on ``episodes`` layouts of seed ``seed`` (default: the run's)."""
+    ck_dir, step = checkpoint_location(directory, step)
+    meta = ckpt.restore_meta(ck_dir, step)
     mcfg, rcfg = from_dict(meta["config"])
     b = build(mcfg)
-    state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, seed_keys(rcfg)))
+    state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, seed_keys(rcfg)), step)
     n = episodes or rcfg.eval_episodes
     s = rcfg.eval_seed if seed is None else seed
+    log(f"checkpoint of update {step} in {ck_dir}; " + _eval_notice(mcfg, n, s, rcfg.seeds))
+    t = time.perf_counter()
     summ, _ = run_eval(mcfg, state.params, n, s)
-    log(f"checkpoint update {step}, {n} layouts (seed {s}), {rcfg.seeds} seeds:")
-    for k, v in summ.items():
-        log(f"  {k:18s} {np.mean(v):10.4f} +- {np.std(v):.4f}")
+    for line in summary_lines(summ, f"{mcfg.algo} on {mcfg.scenario}, update {step} ({time.perf_counter() - t:.0f} s): "
+                                    f"{n} layouts (seed {s}) x {rcfg.seeds} seeds, mean +- std over seeds"):
+        log(line)
     return {"update": step, "episodes": n, "eval_seed": s, **summ}
