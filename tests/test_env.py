@@ -328,6 +328,27 @@ def test_eval_layouts_are_reproducible_and_valid(simple):
         assert int(a.n_dropped[i]) + int(np.sum(np.asarray(ob.active[i]))) == cfg.obstacles.count
 
 
+def test_gif_frames_follow_the_motion():
+    """With the arms moving only in the first 20 of 100 states, the frames are spread over those
+    20 (plus the last state); without motion they are spread over time."""
+    from types import SimpleNamespace
+
+    from tamarl_jax.envs.render import motion_frames
+
+    def states(moving):
+        x = np.zeros((101, 2, 5, 3))
+        x[1:moving + 1, :, :, 0] = np.arange(1, moving + 1)[:, None, None] * 0.01
+        x[moving + 1:, :, :, 0] = moving * 0.01
+        return [SimpleNamespace(rod=SimpleNamespace(x=xi)) for xi in x]
+
+    f = motion_frames(states(20), 10)
+    assert len(f) == 10 and f == sorted(set(f)) and f[0] == 0 and f[-1] == 100
+    assert all(i <= 20 for i in f[:-1])
+    assert max(np.diff(f[:-1])) - min(np.diff(f[:-1])) <= 1  # even in accumulated motion
+    assert motion_frames(states(0), 5) == [0, 25, 50, 75, 100]
+    assert motion_frames(states(20)[:4], 10) == [0, 1, 2, 3]
+
+
 def test_render_and_video(simple, tmp_path):
     s = simple.reset(jax.random.PRNGKey(0))
     frame = render(simple, s)

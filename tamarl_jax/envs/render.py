@@ -1,8 +1,10 @@
 """Rendering: an RGB frame of one environment state (matplotlib 3D) and rollout GIF / MP4 files.
 
-Arms are drawn as polylines coloured per arm, drawn thick red when the arm is in an entangled
-pair (|Lk| >= lk_entangled); obstacles as translucent spheres, targets as stars (green when all
-of that task's processes are done, orange when its current process is assigned, grey otherwise).
+Each arm has its colour (tab10 without red); the arms of a tangled pair (|Lk| >= lk_entangled) are drawn
+thick red while it lasts. A target is drawn as a star in the colour of the arm working on it
+(grey when no arm is), with its task's finished processes as "k/P" beside it, and as a green
+check mark once all of them are done. Obstacles are translucent spheres. The title gives the
+time, TP, the topology status and the completion; a legend names the arms and the symbols.
 """
 
 from __future__ import annotations
@@ -21,8 +23,10 @@ def _figure(size):
     return plt, plt.figure(figsize=size, dpi=80)
 
 
-def render(env, state, size=(6.0, 5.0), title: str | None = None) -> np.ndarray:
+def render(env, state, size=(6.4, 5.2), title: str | None = None) -> np.ndarray:
     """(H, W, 3) uint8 RGB frame of an unbatched env state (brax State or EnvState)."""
+    from matplotlib.lines import Line2D
+
     s = getattr(state, "pipeline_state", state)
     plt, fig = _figure(size)
     ax = fig.add_subplot(projection="3d")
@@ -30,9 +34,12 @@ def render(env, state, size=(6.0, 5.0), title: str | None = None) -> np.ndarray:
     pairs = np.asarray(s.topo.pairs)
     tangled = pairs.any(axis=1)
     cmap = plt.get_cmap("tab10")
+    palette = [cmap(i) for i in (0, 1, 2, 4, 5, 6, 8, 9, 7)]  # tab10 without its red, which marks tangles
+    colour = [palette[j % len(palette)] for j in range(len(x))]
     for j, arm in enumerate(x):
-        ax.plot(arm[:, 0], arm[:, 1], arm[:, 2], color="red" if tangled[j] else cmap(j % 10), lw=4 if tangled[j] else 2)
+        ax.plot(arm[:, 0], arm[:, 1], arm[:, 2], color="red" if tangled[j] else colour[j], lw=4.5 if tangled[j] else 2)
         ax.scatter(*arm[0], color="k", s=12)
+        ax.scatter(*arm[-1], color=colour[j], s=14)
     ob = s.layout.obstacles
     u, v = np.mgrid[0 : 2 * np.pi : 12j, 0 : np.pi : 7j]
     for c, r, a in zip(np.asarray(ob.center), np.asarray(ob.radius), np.asarray(ob.active)):
@@ -41,10 +48,14 @@ def render(env, state, size=(6.0, 5.0), title: str | None = None) -> np.ndarray:
                             color="grey", alpha=0.35, linewidth=0)
     n_proc = np.asarray(env.spec.n_processes)
     current = np.asarray(s.tasks.current)
-    busy = set(int(k) for k in np.asarray(s.tasks.assignment) if k >= 0)
+    worker = {int(k): j for j, k in enumerate(np.asarray(s.tasks.assignment)) if k >= 0}
     for k, p in enumerate(np.asarray(s.layout.targets)):
-        colour = "green" if current[k] >= n_proc[k] else "orange" if k in busy else "grey"
-        ax.scatter(*p, marker="*", s=120, color=colour)
+        if current[k] >= n_proc[k]:
+            ax.scatter(*p, marker="$\\checkmark$", s=160, color="green")
+        else:
+            ax.scatter(*p, marker="*", s=140, color=colour[worker[k]] if k in worker else "grey",
+                       edgecolors="k", linewidths=0.5)
+        ax.text(p[0], p[1], p[2], f"  {min(int(current[k]), int(n_proc[k]))}/{int(n_proc[k])}", fontsize=7)
     lo, hi = np.asarray(s.layout.workspace.lo), np.asarray(s.layout.workspace.hi)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
@@ -54,12 +65,41 @@ def render(env, state, size=(6.0, 5.0), title: str | None = None) -> np.ndarray:
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     status = ("SAFE", "WARNING", "ENTANGLED")[int(s.topo.status)]
-    ax.set_title(title or f"t = {int(s.t) * env.control_dt:.2f} s   TP = {float(s.topo.tp):.2f}   {status}", fontsize=9)
-    fig.tight_layout()
+    done = int(np.sum(np.minimum(current, n_proc)))
+    ax.set_title(title or f"t = {int(s.t) * env.control_dt:.2f} s   TP = {float(s.topo.tp):.2f}   {status}   "
+                          f"processes done {done}/{int(np.sum(n_proc))}", fontsize=9)
+    handles = [Line2D([], [], color=colour[j], lw=2, label=f"arm {j}") for j in range(len(x))]
+    handles += [Line2D([], [], color="red", lw=4.5, label="tangled pair"),
+                Line2D([], [], color="grey", marker="*", ls="", ms=9, label="target (arm's colour: assigned)"),
+                Line2D([], [], color="green", marker="$\\checkmark$", ls="", ms=9, label="task done")]
+    fig.legend(handles=handles, loc="lower left", fontsize=6.5, ncol=3, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.canvas.draw()
     frame = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     plt.close(fig)
     return frame
+
+
+def motion_frames(states, n: int) -> list[int]:
+    """Indices of ``n`` frames (or all, if fewer) spread evenly over the arms' accumulated motion
+    (the summed node displacement between consecutive states) rather than over time, so that a
+    rollout whose second half barely moves spends its frames where the arms move; the first and
+    the last state are always included. With no motion the frames are spread over time."""
+    t = len(states)
+    if t <= n:
+        return list(range(t))
+    x = np.stack([np.asarray(getattr(s, "pipeline_state", s).rod.x) for s in states])
+    step = np.linalg.norm(np.diff(x, axis=0), axis=-1).sum(axis=(1, 2))
+    cum = np.concatenate([[0.0], np.cumsum(step)])
+    if not cum[-1] > 0:
+        return [int(round(i)) for i in np.linspace(0, t - 1, n)]
+    picks = np.searchsorted(cum, np.linspace(0.0, cum[-1], n), side="left")
+    picks = sorted(set(int(min(i, t - 1)) for i in picks) | {0, t - 1})
+    for i in np.linspace(0, t - 1, n).round().astype(int):  # fill up with time-spread frames
+        if len(picks) >= n:
+            break
+        picks = sorted(set(picks) | {int(i)})
+    return picks[:n - 1] + [t - 1] if len(picks) > n else picks
 
 
 def save_video(frames, path: str, fps: int = 10) -> str:
@@ -84,7 +124,7 @@ def save_video(frames, path: str, fps: int = 10) -> str:
     return path
 
 
-def save_rollout(env, states, path: str, every: int = 1, fps: int = 10) -> str:
-    """Render a list of unbatched states (every ``every``-th) and write them to ``path``."""
-    frames = [render(env, s) for s in states[::every]]
-    return save_video(frames, path, fps=fps)
+def save_rollout(env, states, path: str, frames: int = 40, fps: int = 6) -> str:
+    """Render ``frames`` of a list of unbatched states, chosen by ``motion_frames``, and write
+    them to ``path``."""
+    return save_video([render(env, states[i]) for i in motion_frames(states, frames)], path, fps=fps)
