@@ -19,6 +19,27 @@ def test_stiff_cantilever_matches_timoshenko():
     assert r["error"] < 0.02, r
 
 
+def test_validator_prints_a_table_and_writes_json_and_a_figure(tmp_path, capsys):
+    """``python -m tamarl_jax.physics.validate``: a row per case with its result, error and bound,
+    the JSON with the same numbers, the PNG; an unknown case is refused by name."""
+    import json
+
+    import pytest
+
+    assert validate.main(["--cases", "cantilever", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    res = json.loads((tmp_path / "validation.json").read_text())
+    r = res["cantilever"]
+    assert r["pass"] is True and r["error"] <= r["bound"] and res["_meta"]["dtype"] == "float32"
+    row = next(line for line in out.splitlines() if line.startswith("cantilever "))
+    assert row.split()[:4] == ["cantilever", "PASS", f"{r['error']:.4g}", f"{r['bound']:.3g}"]
+    assert "error" in out.splitlines()[1] and "bound" in out.splitlines()[1]
+    assert (tmp_path / "validation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit):
+        validate.main(["--cases", "cantilevr", "--out", str(tmp_path)])
+    assert "--cases: unknown case(s) ['cantilevr']; known: " in capsys.readouterr().err
+
+
 def test_cantilever_float64():
     with jax.enable_x64(True):
         r = validate.cantilever(dtype=jnp.float64)

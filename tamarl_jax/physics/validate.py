@@ -1,13 +1,15 @@
 """Validation cases of the rod model against independent truth; ``python -m
-tamarl_jax.physics.validate`` runs them at the default size, prints a one-screen summary to stderr
-and one JSON object {case: {"error": ..., "bound": ..., "pass": ...}} to stdout. The tests run the
-same cases at small size. Every error is defined in its case's docstring."""
+tamarl_jax.physics.validate`` runs them at the default size, prints a table (case, result,
+measured error, bound, seconds) and writes ``validation.json`` ({case: {"error": ..., "bound":
+..., "pass": ...}}) and ``validation.png`` (each case's error as a fraction of its bound) to
+``--out`` (default ``validation/``). The tests run the same cases at small size. Every error is defined in its case's docstring."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
 
@@ -628,29 +630,62 @@ def _finite(o):
 
 def summary(res: dict) -> str:
     """One line per case: PASS / FAIL (controls: SHOWN when they fail as they must), error, bound."""
-    lines = [f"{'case':38s} {'result':6s} {'error':>12s} {'bound':>10s}  seconds"]
+    lines = [f"{'case':38s} {'result':9s} {'error':>12s} {'bound':>10s}  seconds"]
     for name, r in res.items():
         if name.startswith("_"):
             continue
-        if name in CONTROLS:
-            status = "SHOWN" if r.get("pass") is False else "NOT SHOWN"
-        elif r.get("info"):
-            status = "INFO"
-        else:
-            status = {True: "PASS", False: "FAIL", None: "SKIP"}[r.get("pass")]
+        status = _status(name, r)
         err = r.get("error")
         err_s = "-" if err is None else f"{err:.4g}"
         bound = r.get("bound")
         bound_s = "-" if bound is None else f"{bound:.3g}"
-        lines.append(f"{name:38s} {status:6s} {err_s:>12s} {bound_s:>10s}  {r['wall_s']:.1f}")
+        lines.append(f"{name:38s} {status:9s} {err_s:>12s} {bound_s:>10s}  {r['wall_s']:.1f}")
     return "\n".join(lines)
+
+
+def _status(name: str, r: dict) -> str:
+    if name in CONTROLS:
+        return "SHOWN" if r.get("pass") is False else "NOT SHOWN"
+    if r.get("info"):
+        return "INFO"
+    return {True: "PASS", False: "FAIL", None: "SKIP"}[r.get("pass")]
+
+
+def figure(res: dict, path: str) -> str:
+    """Bar chart of every case's measured error divided by its bound (log scale; 1 = the bound):
+    green passed, red failed, grey the controls that must fail and cases without a bound."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in res if not n.startswith("_") and res[n].get("error") is not None and res[n].get("bound")]
+    ratio = [max(float(res[n]["error"]) / float(res[n]["bound"]), 1e-6) for n in names]
+    colour = {"PASS": "tab:green", "FAIL": "tab:red"}
+    fig, ax = plt.subplots(figsize=(7.5, 0.32 * len(names) + 1.4), dpi=100)
+    ax.barh(range(len(names)), ratio, color=[colour.get(_status(n, res[n]), "tab:grey") for n in names])
+    ax.axvline(1.0, color="k", lw=1)
+    ax.set_xscale("log")
+    ax.set_yticks(range(len(names)), [f"{n} ({_status(n, res[n])})" for n in names], fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel("measured error / bound (pass: < 1; the controls must exceed 1)")
+    ax.set_title(f"rod model validation, {res.get('_meta', {}).get('dtype', '')}", fontsize=10)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated cases (default all: {','.join(CASES)})")
     ap.add_argument("--x64", action="store_true", help="run in float64")
+    ap.add_argument("--out", default="validation", help="folder for validation.json and validation.png (default validation/)")
     args = ap.parse_args(argv)
+    unknown = [c for c in args.cases.split(",") if c not in CASES]
+    if unknown:
+        ap.error(f"--cases: unknown case(s) {unknown}; known: {', '.join(CASES)}")
     if args.x64:
         jax.config.update("jax_enable_x64", True)
     dtype = jnp.float64 if args.x64 else jnp.float32
@@ -661,11 +696,15 @@ def main(argv=None) -> int:
         r["wall_s"] = time.perf_counter() - t0
         r["pass"] = _passed(r) if r.get("error") is not None else None
         res[name] = r
-        print(f"{name}: {'pass' if r['pass'] else 'fail'} ({r['wall_s']:.1f} s)", file=sys.stderr, flush=True)
+        print(f"{name}: {_status(name, r)} ({r['wall_s']:.1f} s)", flush=True)
     res["_meta"] = dict(jax=jax.__version__, devices=[str(d) for d in jax.devices()], dtype=str(jnp.dtype(dtype)))
-    print(summary(res), file=sys.stderr)
-    print(json.dumps(_finite(res), default=float))
-    return 0
+    print(summary(res))
+    os.makedirs(args.out, exist_ok=True)
+    js = os.path.join(args.out, "validation.json")
+    with open(js, "w") as f:
+        json.dump(_finite(res), f, indent=1, default=float)
+    print(f"wrote {js} and {figure(res, os.path.join(args.out, 'validation.png'))}")
+    return 0 if all(_status(n, r) in ("PASS", "SHOWN", "INFO") for n, r in res.items() if not n.startswith("_")) else 1
 
 
 if __name__ == "__main__":
