@@ -1,20 +1,29 @@
-"""Every notebook's code cells run top to bottom without error (outputs are not stored)."""
+"""The notebooks run top to bottom in a real Jupyter kernel, and are stored without outputs.
+(The experiments notebook runs in test_train_cli, on the run that the CLI test trains.)"""
 
 import json
-import pathlib
 
 import pytest
 
-NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+from tests.notebook import NOTEBOOKS, run_notebook, text_output
+
+ALL = sorted(NOTEBOOKS.glob("*.ipynb"))
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
-def test_notebook_runs(path, monkeypatch, tmp_path):
-    monkeypatch.chdir(tmp_path)
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+def test_notebook_is_stored_without_outputs(path):
     nb = json.loads(path.read_text())
-    assert nb["cells"], f"{path.name} has no cells"
-    ns: dict = {}
-    for cell in nb["cells"]:
-        if cell["cell_type"] == "code":
-            assert not cell.get("outputs"), f"{path.name} stores outputs"
-            exec(compile("".join(cell["source"]), f"{path.name}", "exec"), ns)
+    code = [c for c in nb["cells"] if c["cell_type"] == "code"]
+    assert code, f"{path.name} has no code cells"
+    for c in code:
+        assert not c.get("outputs") and c.get("execution_count") is None, f"{path.name} stores outputs"
+
+
+def test_environment_notebook_runs_in_a_kernel(tmp_path):
+    out = text_output(run_notebook("environment.ipynb", tmp_path))
+    assert "completion_rate" in out
+
+
+def test_topology_notebook_runs_in_a_kernel(tmp_path):
+    out = text_output(run_notebook("topology.ipynb", tmp_path))
+    assert out.strip()
