@@ -45,7 +45,7 @@ learn)
   for algo in ta_mappo mappo; do
     "$PY" -m tamarl_jax.cli train --config simple_gpu --algo $algo --time-budget "$BUDGET" \
       --out "/tmp/learn_$algo" > "/tmp/learn_$algo.log" 2>&1
-    grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "/tmp/learn_$algo.log" | tail -14
+    grep -E "^training|^update [0-9]+0/|eval:|^final|^  [a-zC]|^stopping" "/tmp/learn_$algo.log" | tail -22
     for f in metrics.csv evals.csv results.json; do cp "/tmp/learn_$algo/$f" "$OUT/${algo}_$f" 2>/dev/null; done
   done
   cp /tmp/learn_ta_mappo/rollout.gif "$OUT/ta_mappo_rollout.gif" 2>/dev/null
@@ -59,7 +59,7 @@ claim)
   "$PY" -m tamarl_jax.cli train --config medium_gpu --algo mappo --steps "$STEPS" \
     --time-budget "$((BUDGET + 60))" --out /tmp/claim_mappo > /tmp/claim_mappo.log 2>&1
   for algo in ta_mappo mappo; do
-    grep -E "^training|^update [0-9]+0/|eval:|^final|^stopping" "/tmp/claim_$algo.log" | tail -10
+    grep -E "^training|^update [0-9]+0/|eval:|^final|^  [a-zC]|^stopping" "/tmp/claim_$algo.log" | tail -18
     for f in metrics.csv evals.csv results.json; do cp "/tmp/claim_$algo/$f" "$OUT/claim_${algo}_$f" 2>/dev/null; done
     cp "/tmp/claim_$algo.log" "$OUT/claim_$algo.log"
   done
@@ -95,7 +95,7 @@ long | ablate)
   for name in $names; do
     wait "$1" || echo "$name failed (rc $?), see $OUT/$name.log"
     shift
-    grep -E "^training|^update [0-9]+00/|eval:|^final|^stopping" "$work/$name.log" | tail -8 | cut -c1-400
+    grep -E "^training|^update [0-9]+00/|eval:|^final|^  [a-zC]|^stopping" "$work/$name.log" | tail -16 | cut -c1-400
     for f in metrics.csv evals.csv results.json; do cp "$work/$name/$f" "$OUT/${name}_$f" 2>/dev/null; done
     cp "$work/$name.log" "$OUT/$name.log"
   done
