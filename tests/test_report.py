@@ -56,3 +56,21 @@ def test_training_reward_row_is_dropped_when_it_is_the_full_reward():
     lines = summary_lines(summ, "h")
     assert not any("reward trained on" in r for r in lines) and "stochastic" not in lines[1]
     assert any(r.strip().startswith("reward (eq. 26, full)") for r in lines)
+
+
+def test_progress_bar_shows_updates_rate_and_time_left_and_keeps_log_lines(capsys):
+    from tamarl_jax.train.progress import Progress, fmt_s
+
+    lines = []
+    p = Progress(lambda s: (lines.append(s), print(s)), total=4, initial=1, bar=True)
+    p.advance(2, 1234.0, 125.0)
+    p.line("update 3/4")
+    p.close()
+    out = capsys.readouterr().out
+    assert "3/4 updates" in out and "1,234 env steps/s" in out and "training left 2m05s" in out
+    assert lines == ["update 3/4"] and "update 3/4\n" in out
+    quiet = Progress(lines.append, total=4, bar=False)
+    quiet.advance(4, 1.0, 1.0)
+    quiet.line("x")
+    assert capsys.readouterr().out == "" and lines[-1] == "x"
+    assert [fmt_s(s) for s in (12.4, 245, 3720)] == ["12s", "4m05s", "1h02m"]
