@@ -6,6 +6,11 @@ import os
 # unless the caller chose a platform
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+# Most of the suite's time is XLA compilation of small programs that then run for a few steps:
+# LLVM's optimisation level 0 compiles them about 30 % faster (measured on 2 cores). A caller's
+# XLA_FLAGS are used as given.
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+
 # One XLA compilation cache per pytest run, shared by its workers: several test files compile the
 # same programs (the simple scenario's reset and step), and the second compile becomes a cache
 # read. The directory is made by the controlling process (workers inherit the variable), starts

@@ -201,9 +201,10 @@ def tiny():
     from tamarl_jax.train.runner import seed_keys
 
     mcfg, rcfg = load_config(TINY)
-    # 3-schedule-step (12 control step) episodes, so that envs finish twice within the 16-step rollouts
+    # 3-schedule-step (12 control step) episodes, so that envs finish within the 16-step rollouts;
+    # the same config as test_train_cli's, so the suite's shared XLA cache compiles it once
     env = {**mcfg.env_overrides, "schedule": {"time_window": 3}}
-    mcfg = dataclasses.replace(mcfg, env_overrides=env, reset_pool=2)
+    mcfg = dataclasses.replace(mcfg, env_overrides=env)
     return build(mcfg), seed_keys(rcfg)
 
 

@@ -41,18 +41,26 @@ def _random_rod(rng, n_nodes=8, bend=0.3):
     return p, x, Q, jnp.swapaxes(base.rotation, -1, -2), rest_geometry(p, rest), rod.material(p, jnp.float64)
 
 
+_JITTED = {}
+
+
+def _jitted(f):
+    return _JITTED.setdefault(f, jax.jit(f))
+
+
 @settings(max_examples=4, deadline=None)
 @given(seed=st.integers(0, 10_000), bend=st.sampled_from([1e-4, 0.05, 0.3, 0.8]))
 def test_closed_form_hessian_and_loads_equal_autodiff(seed, bend):
     with jax.enable_x64(True):
         p, x, Q, Qb, (l, lv, k), mat = _random_rod(np.random.default_rng(seed), bend=bend)
-        D1, L1 = hessian.hessian_blocks(x, Q, Qb, l, lv, k, mat)
-        D2, L2 = hessian.hessian_blocks_autodiff(x, Q, Qb, l, lv, k, mat)
+        # compiled once for the four examples (same shapes) instead of dispatched op by op
+        D1, L1 = _jitted(hessian.hessian_blocks)(x, Q, Qb, l, lv, k, mat)
+        D2, L2 = _jitted(hessian.hessian_blocks_autodiff)(x, Q, Qb, l, lv, k, mat)
         scale = float(jnp.max(jnp.abs(D2)))
         assert float(jnp.max(jnp.abs(D1 - D2))) < 1e-9 * scale
         assert float(jnp.max(jnp.abs(L1 - L2))) < 1e-9 * scale
-        F1, t1 = rod.internal_loads(x, Q, Qb, l, lv, k, mat)
-        F2, t2 = rod.internal_loads_autodiff(x, Q, Qb, l, lv, k, mat)
+        F1, t1 = _jitted(rod.internal_loads)(x, Q, Qb, l, lv, k, mat)
+        F2, t2 = _jitted(rod.internal_loads_autodiff)(x, Q, Qb, l, lv, k, mat)
         np.testing.assert_allclose(np.asarray(F1), np.asarray(F2), atol=1e-10 * float(jnp.max(jnp.abs(F2))))
         np.testing.assert_allclose(np.asarray(t1), np.asarray(t2), atol=1e-10 * float(jnp.max(jnp.abs(t2))))
 
