@@ -24,13 +24,18 @@ from bench.common import csv_ints, hardware, write_json
 from tamarl_jax.algos import MAPPOConfig, make_train
 
 
-def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: int, updates: int, epochs: int) -> dict:
+def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: int, updates: int, epochs: int,
+            minibatch: int = 0) -> dict:
+    """Figures of one configuration; ``minibatch`` 0 keeps MAPPOConfig's default minibatch size
+    (or the whole batch where that does not divide it)."""
     cfg = MAPPOConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
                                num_updates=updates, epochs=epochs)
     tr = make_train(cfg)
     n = tr.env.n_arms
     batch = rollout_len * num_envs * n
-    mb = cfg.minibatch_size if batch % cfg.minibatch_size == 0 else batch
+    if minibatch and batch % minibatch:
+        raise SystemExit(f"--minibatch-size {minibatch} must divide the batch of {batch} agent transitions")
+    mb = minibatch or (cfg.minibatch_size if batch % cfg.minibatch_size == 0 else batch)
     if mb != cfg.minibatch_size:
         cfg = dataclasses.replace(cfg, minibatch_size=mb)
         tr = make_train(cfg)
@@ -63,6 +68,8 @@ def main(argv=None) -> None:
     ap.add_argument("--rollout-len", type=int, default=32)
     ap.add_argument("--updates", type=int, default=2, help="updates per timed chunk")
     ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--minibatch-size", type=int, default=0,
+                    help="minibatch size (0: MAPPOConfig's default; the simple config uses 1024)")
     ap.add_argument("--out", help="write results JSON here")
     args = ap.parse_args(argv)
     hw = hardware()
@@ -71,10 +78,11 @@ def main(argv=None) -> None:
     for seeds in csv_ints(args.seeds):  # outermost, so a time-limited run covers every scenario and algo first
         for scenario in [s for s in args.scenarios.split(",") if s]:
             for algo in [a for a in args.algos.split(",") if a]:
-                r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs)
+                r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs,
+                            args.minibatch_size)
                 rows.append(r)
                 print(f"{scenario:8s} {algo:9s} seeds {seeds:3d} envs {args.num_envs:4d} T {args.rollout_len:3d} "
-                      f"arms {r['n_arms']:2d} batch {r['agent_transitions_per_update']:6d}: "
+                      f"arms {r['n_arms']:2d} batch {r['agent_transitions_per_update']:6d} mb {r['minibatch_size']:5d}: "
                       f"{r['env_steps_per_s']:10.1f} env steps/s  compile {r['compile_s']:6.1f}s  "
                       f"wall {r['wall_s']:6.2f}s  finite {r['finite_loss']}", flush=True)
     write_json(args.out, {"hardware": hw, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
