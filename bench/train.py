@@ -85,6 +85,11 @@ def main(argv=None) -> None:
                       f"arms {r['n_arms']:2d} batch {r['agent_transitions_per_update']:6d} mb {r['minibatch_size']:5d}: "
                       f"{r['env_steps_per_s']:10.1f} env steps/s  compile {r['compile_s']:6.1f}s  "
                       f"wall {r['wall_s']:6.2f}s  finite {r['finite_loss']}", flush=True)
+    by = {(r["scenario"], r["seeds"], r["algo"]): r["env_steps_per_s"] for r in rows}
+    for (scenario, seeds, algo), v in by.items():  # TA-MAPPO against its MAPPO reference, same process
+        ref = by.get((scenario, seeds, "mappo"))
+        if algo == "ta_mappo" and ref:
+            print(f"{scenario:8s} seeds {seeds:3d}: ta_mappo / mappo env steps/s = {v / ref:.2f}")
     write_json(args.out, {"hardware": hw, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
                           "args": vars(args), "results": rows})
 
