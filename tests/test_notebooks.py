@@ -26,4 +26,7 @@ def test_environment_notebook_runs_in_a_kernel(tmp_path):
 
 def test_topology_notebook_runs_in_a_kernel(tmp_path):
     out = text_output(run_notebook("topology.ipynb", tmp_path))
-    assert out.strip()
+    # two full turns of the tip pair: four crossings of one sign; going back cancels them; the
+    # braid relation s1 s2 s1 = s2 s1 s2 makes the notebook's two words equal
+    assert "word [-1, -1, -1, -1] |Br| = 4 overflow False" in out and "there and back: []" in out
+    assert "\nTrue (" in out and "0.00 turns: Lk = +0.000" in out

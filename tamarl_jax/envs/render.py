@@ -91,15 +91,13 @@ def motion_frames(states, n: int) -> list[int]:
     x = np.stack([np.asarray(getattr(s, "pipeline_state", s).rod.x) for s in states])
     step = np.linalg.norm(np.diff(x, axis=0), axis=-1).sum(axis=(1, 2))
     cum = np.concatenate([[0.0], np.cumsum(step)])
-    if not cum[-1] > 0:
-        return [int(round(i)) for i in np.linspace(0, t - 1, n)]
-    picks = np.searchsorted(cum, np.linspace(0.0, cum[-1], n), side="left")
-    picks = sorted(set(int(min(i, t - 1)) for i in picks) | {0, t - 1})
-    for i in np.linspace(0, t - 1, n).round().astype(int):  # fill up with time-spread frames
+    # n - 1 frames at even steps of accumulated motion (the first is state 0), plus the last state
+    picks = set(np.searchsorted(cum, np.linspace(0.0, cum[-1], n)[:-1], side="left").tolist()) | {t - 1}
+    for i in np.linspace(0, t - 1, n).round().astype(int):  # where fast motion (or none) merged picks: fill in time
         if len(picks) >= n:
             break
-        picks = sorted(set(picks) | {int(i)})
-    return picks[:n - 1] + [t - 1] if len(picks) > n else picks
+        picks.add(int(i))
+    return sorted(int(i) for i in picks)
 
 
 def save_video(frames, path: str, fps: int = 10) -> str:

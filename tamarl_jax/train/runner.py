@@ -63,9 +63,13 @@ def build(mcfg: MAPPOConfig) -> Built:
     return _BUILT[k]
 
 
+def _eval_key(mcfg: MAPPOConfig, n_episodes: int, seed: int, trajectory: bool = False) -> tuple:
+    return (_key(mcfg), n_episodes, seed, trajectory)
+
+
 def evaluator(mcfg: MAPPOConfig, n_episodes: int, seed: int, trajectory: bool = False) -> Callable:
     """The compiled-once evaluation of ``mcfg`` (``trajectory``: the rollout-video episode instead)."""
-    k = (_key(mcfg), n_episodes, seed, trajectory)
+    k = _eval_key(mcfg, n_episodes, seed, trajectory)
     if k not in _EVALUATORS:
         t = build(mcfg).trainer
         _EVALUATORS[k] = make_trajectory(t, n_episodes, seed) if trajectory else make_evaluator(t, n_episodes, seed, False)
@@ -275,7 +279,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
 
 def _eval_notice(mcfg: MAPPOConfig, episodes: int, seed: int, seeds: int, final: bool = False) -> str:
     """The line printed before an evaluation (which compiles on its first call)."""
-    first = (_key(mcfg), episodes, seed, False) not in _EVALUATORS
+    first = _eval_key(mcfg, episodes, seed) not in _EVALUATORS
     return (f"{'final ' if final else ''}evaluation: {episodes} layouts (seed {seed}) x {seeds} seeds, deterministic and "
             f"stochastic policy{', compiling' if first else ''} ...")
 
