@@ -10,6 +10,7 @@ import sys
 
 ALGOS = ("mappo", "ta_mappo")
 BASELINES = ("reach", "no_cross", "shape_check")  # envs.scripted.BASELINES, repeated so that parsing does not import JAX
+SAFETY_MODES = ("off", "monitor", "active")  # safety.MODES, likewise
 
 
 def _positive(name):
@@ -44,6 +45,9 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--tensorboard", action="store_true",
                    help="also write TensorBoard event files to OUT/tensorboard (sets run.tensorboard)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar (the per-chunk lines remain)")
+    t.add_argument("--safety", choices=SAFETY_MODES,
+                   help="override the config's safety-layer mode: off, monitor (record what the layer would "
+                        "change) or active (execute the projected action)")
     e = sub.add_parser("eval", help="evaluate the latest checkpoint of a run, or a scripted baseline, on the fixed evaluation layouts")
     who = e.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", help="run directory, its checkpoints/ folder, or one step folder (checkpoints/80)")
@@ -56,6 +60,9 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, help="evaluation layout seed (default: the run's; 12345 for --policy)")
     e.add_argument("--step", type=int, help="update of the checkpoint to evaluate (default: the latest, or the step folder's)")
     e.add_argument("--out", help="write the evaluation JSON here")
+    e.add_argument("--safety", choices=SAFETY_MODES,
+                   help="safety-layer mode of a --policy evaluation (default monitor: the intervention rate is "
+                        "reported, the actions unchanged); a checkpoint is evaluated with its run's layer")
     c = sub.add_parser("compare", help="plot finished runs side by side: learning curves and final metrics with 95 %% confidence intervals over seeds")
     c.add_argument("runs", nargs="+", help="run directories written by tamarl train")
     c.add_argument("--labels", help="comma-separated legend labels, one per run (default: directory names)")
@@ -76,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             mcfg, rcfg = load_config(args.config, algo=args.algo, seeds=args.seeds)
             if args.resume and args.force:
                 raise TrainConfigError("--resume continues the run in --out and --force replaces it: give one of them")
+            if args.safety is not None:
+                mcfg = dataclasses.replace(mcfg, safety=dataclasses.replace(mcfg.safety, mode=args.safety))
             if args.tensorboard:
                 rcfg = dataclasses.replace(rcfg, tensorboard=True)
             if args.time_budget is not None:
@@ -109,8 +118,12 @@ def main(argv: list[str] | None = None) -> int:
                 if args.step is not None:
                     raise TrainConfigError("--step selects a checkpoint of a run: use it with --checkpoint, not --policy")
                 res = evaluate_baseline(args.policy, args.scenario, args.episodes or 32,
-                                        12345 if args.seed is None else args.seed, log=lambda s: print(s, flush=True))
+                                        12345 if args.seed is None else args.seed, log=lambda s: print(s, flush=True),
+                                        safety=args.safety or "monitor")
             else:
+                if args.safety is not None:
+                    raise TrainConfigError("--safety sets the layer of a --policy evaluation; a checkpoint is "
+                                           "evaluated with its run's safety config")
                 res = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, log=lambda s: print(s, flush=True),
                                           step=args.step)
             if args.out:

@@ -19,8 +19,8 @@ gamma. gamma and eq. 28 are per schedule step, applied per control step as
 gamma^(1 / control_steps).
 
 Extension points (``Hooks``): ``action_filter(actions, env_state) -> actions`` is applied to
-the squashed actions before the env step (a safety layer: the log-probability stays that of the
-policy's proposal); ``aux_loss(params, minibatch) -> scalar`` is added to the PPO loss, with
+the squashed actions before the env step (before the built-in safety layer of ``config.safety``;
+the log-probability stays that of the policy's proposal); ``aux_loss(params, minibatch) -> scalar`` is added to the PPO loss, with
 ``aux_params`` (any pytree) optimised jointly as ``params["aux"]`` (an auxiliary topology-risk
 head can read ``Transition.status``).
 """
@@ -41,6 +41,7 @@ from tamarl_jax.algos.gae import gae
 from tamarl_jax.algos.obs_norm import RunningMoments
 from tamarl_jax.algos.value_norm import ValueNorm
 from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper
+from tamarl_jax.safety import SafetyConfig, make_layer
 from tamarl_jax.topology import dynamic_discount
 
 ALGOS = {
@@ -82,6 +83,11 @@ class MAPPOConfig:
     an environment finishing more often than that within one rollout replays an entry, counted
     in the metric ``reset_pool_reused``. 0 computes the fresh episodes in the step instead
     (only on steps where some environment is done; under the seed vmap on every step).
+    safety: the safety layer (``safety.SafetyConfig``; a YAML ``safety:`` section). Active, the
+    executed action is the projection of the policy's sample; the stored pre-squash sample u and
+    its log-probability stay the policy's proposal, so PPO treats the layer as part of the
+    environment (the transition and reward follow the projected action; the ratio is that of the
+    proposal's probability). Monitor computes the projection and only records it.
     """
 
     algo: str = "ta_mappo"
@@ -112,6 +118,7 @@ class MAPPOConfig:
     discount_per_schedule_step: bool = True
     time_limit: str = "terminal"
     reset_pool: int = 1
+    safety: SafetyConfig = SafetyConfig()
 
     @staticmethod
     def for_algo(algo: str, **fields) -> "MAPPOConfig":
@@ -154,6 +161,7 @@ class MAPPOConfig:
              "hidden", "a non-empty tuple of positive integers")
         need(is_num(self.init_log_std) and -10 < self.init_log_std < 2, "init_log_std", "in (-10, 2)")
         need(is_num(self.value_norm_beta) and 0 < self.value_norm_beta < 1, "value_norm_beta", "in (0, 1)")
+        need(isinstance(self.safety, SafetyConfig), "safety", "a SafetyConfig")
         return self
 
     def check_batch(self, n_arms: int) -> int:
@@ -236,6 +244,7 @@ class TrainState:
     env_steps: jax.Array
 
 
+SAFETY_KEYS = ("safety_intervention_rate", "safety_correction", "safety_violation_steps")
 EPISODE_KEYS = ("episode_return", "episode_return_eval", "completion_rate", "episode_entangled", "idle_rate",
                 "c1_violations", "c2_limited", "c3_violations")
 
@@ -369,6 +378,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     topo_cfg = getattr(env, "topo_cfg", None)
     control_steps = getattr(getattr(getattr(env, "cfg", None), "schedule", None), "control_steps", 1)
     v_reset = auto.reset
+    safety_layer = jax.vmap(make_layer(env, cfg.safety)) if cfg.safety.enabled else None
 
     def v_step(s, act, pool, pool_index):
         """Auto-resetting step of the batch of envs (from ``pool`` when ``cfg.reset_pool``) that
@@ -420,6 +430,8 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         u, act, logp = nets.sample_squashed(k, mean, log_std)
         if hooks.action_filter is not None:
             act = hooks.action_filter(act, s)
+        if safety_layer is not None:
+            act, sinfo = safety_layer(act, s.pipeline_state)
         gs = s.info["global_state"]
         v_raw = raw_values(params, gs, s.obs)
         v = vn.denormalize(v_raw)
@@ -439,6 +451,10 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         ep["episodes"] = jnp.sum(ep_done)
         ep["step_reward"] = jnp.mean(reward)
         ep["nonfinite_steps"] = jnp.sum(bad)
+        if safety_layer is not None:
+            ep["safety_intervention_rate"] = jnp.mean(sinfo.moved.astype(jnp.float32))
+            ep["safety_correction"] = jnp.mean(sinfo.correction)
+            ep["safety_violation_steps"] = jnp.mean((sinfo.violation > 1e-6).astype(jnp.float32))
         return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
     bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))
@@ -482,10 +498,14 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         step_reward = jnp.mean(ep["step_reward"])
         sums.pop("step_reward")
         nonfinite = sums.pop("nonfinite_steps")
+        safety = {k_: jnp.mean(ep[k_]) for k_ in SAFETY_KEYS if k_ in ep}
+        for k_ in safety:
+            sums.pop(k_)
         nan = jnp.float32(jnp.nan)
         metrics = {k_: jnp.where(count > 0, v_ / jnp.maximum(count, 1), nan) for k_, v_ in sums.items()}
         steps = ts.env_steps + t * e
         reused = jnp.sum(jnp.maximum(pool_index - cfg.reset_pool, 0)) if cfg.reset_pool else jnp.zeros((), jnp.int32)
+        metrics.update(safety)
         metrics.update(info, episodes=count, step_reward=step_reward, nonfinite_steps=nonfinite, env_steps=steps,
                        reset_pool_reused=reused,
                        update=ts.update + 1,

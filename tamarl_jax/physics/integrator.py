@@ -265,7 +265,10 @@ def _control_chunk(p, base, command, obst, ws, contacts_on, carry):
             cs = contact.narrowphase(p, x, pairs, ok, opairs, ook, obst)
             v_free = v
             # the first substep starts cold (new pairs); the later ones are warm-started
-            n_iter = jnp.where(i == 0, p.contact_iterations, p.contact_iterations_warm)
+            # a static count where both are equal (the loop is then unrolled: reverse-mode
+            # differentiable, as the safety layer's lookahead needs)
+            same = p.contact_iterations == p.contact_iterations_warm
+            n_iter = p.contact_iterations if same else jnp.where(i == 0, p.contact_iterations, p.contact_iterations_warm)
             v, ln, lt = contact.solve(p, cs, x, v, inv_mass, dt, ws, n_iter, warm)
             warm = (ln, lt)
             if p.contact_follow:

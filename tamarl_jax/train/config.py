@@ -1,5 +1,6 @@
 """Training-run configuration: a YAML file with ``algo``, ``scenario``, ``env`` (env config
-overrides), ``mappo`` (``MAPPOConfig`` fields) and ``run`` (``RunConfig`` fields) sections."""
+overrides), ``mappo`` (``MAPPOConfig`` fields), ``safety`` (``safety.SafetyConfig`` fields) and
+``run`` (``RunConfig`` fields) sections."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from typing import Any
 import yaml
 
 from tamarl_jax.algos.mappo import ALGOS, ConfigError, MAPPOConfig
+from tamarl_jax.safety import SafetyConfig, SafetyConfigError
 
 
 class TrainConfigError(ConfigError):
@@ -61,7 +63,7 @@ class RunConfig:
         return self
 
 
-TOP_KEYS = ("algo", "scenario", "env", "mappo", "run")
+TOP_KEYS = ("algo", "scenario", "env", "mappo", "safety", "run")
 
 
 def _fields(section: str, data: Any, cls) -> dict:
@@ -103,9 +105,13 @@ def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, upd
     if seeds is not None:
         run["seeds"] = seeds
     try:
-        mcfg = MAPPOConfig.for_algo(algo, scenario=data.get("scenario", "simple"), env_overrides=env, **mappo)
+        if "safety" in mappo:
+            raise TrainConfigError("mappo.safety is set at the top level (safety:)")
+        safety = SafetyConfig.from_dict(data.get("safety"))
+        mcfg = MAPPOConfig.for_algo(algo, scenario=data.get("scenario", "simple"), env_overrides=env, safety=safety,
+                                    **mappo)
         rcfg = RunConfig(**run).validate()
-    except ConfigError as e:
+    except (ConfigError, SafetyConfigError) as e:
         raise TrainConfigError(str(e)) from None
     except TypeError as e:
         raise TrainConfigError(f"bad config value: {e}") from None
@@ -157,6 +163,6 @@ def load_config(path: str = DEFAULT_CONFIG, **overrides) -> tuple[MAPPOConfig, R
 def to_dict(mcfg: MAPPOConfig, rcfg: RunConfig) -> dict:
     """The config mapping that ``from_dict`` turns back into (mcfg, rcfg)."""
     m = dataclasses.asdict(mcfg)
-    algo, scenario, env = m.pop("algo"), m.pop("scenario"), m.pop("env_overrides")
+    algo, scenario, env, safety = m.pop("algo"), m.pop("scenario"), m.pop("env_overrides"), m.pop("safety")
     m["hidden"] = list(m["hidden"])
-    return {"algo": algo, "scenario": scenario, "env": env, "mappo": m, "run": dataclasses.asdict(rcfg)}
+    return {"algo": algo, "scenario": scenario, "env": env, "mappo": m, "safety": safety, "run": dataclasses.asdict(rcfg)}

@@ -22,23 +22,43 @@ def term_weights(env) -> dict:
     return {k: sign * float(getattr(w, k)) for k, sign in ARM_TERMS}
 
 
-def _episode_fn(env, act, layouts, keys):
+SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps")
+
+
+def _episode_fn(env, act, layouts, keys, safety=None):
     """episode(params, layout, key) -> (final metrics, stacked pipeline states) with actions
-    ``act(params, brax_state)``; see ``make_evaluator``."""
+    ``act(params, brax_state)`` passed through the safety layer of ``safety`` (a
+    ``SafetyConfig``; None or mode "off": no layer); see ``make_evaluator``. With a layer the
+    metrics add ``safety_moved`` (arm-steps moved by more than epsilon, or that would have been
+    in monitor mode), ``safety_correction`` (sum of the per-arm correction norms) and
+    ``safety_agent_steps`` (arm-steps), each summed up to the step where the episode ended."""
+    from tamarl_jax.safety import make_layer
+
     weights = term_weights(env)
+    layer = make_layer(env, safety) if safety is not None and safety.enabled else None
 
     def episode(params, layout, key):
         s = env.reset_to(layout, key)
         final = {k: s.metrics[k] for k in EVAL_KEYS}
         final.update({f"reward_{k}": jnp.zeros((), jnp.float32) for k in weights})
+        if layer is not None:
+            final.update({k: jnp.zeros((), jnp.float32) for k in SAFETY_SUMS})
 
         def step(carry, _):
             s, final, seen = carry
-            s2 = env.step(s, act(params, s))
+            a = act(params, s)
+            if layer is not None:
+                a, info = layer(a, s.pipeline_state)
+            s2 = env.step(s, a)
             first = (s2.done > 0) & ~seen
             new = {k: jnp.where(first, s2.metrics[k], final[k]) for k in EVAL_KEYS}
             new.update({f"reward_{k}": final[f"reward_{k}"] + jnp.where(seen, 0.0, w * s2.metrics[f"r_{k}"])
                         for k, w in weights.items()})
+            if layer is not None:
+                live = jnp.where(seen, 0.0, 1.0)
+                new["safety_moved"] = final["safety_moved"] + live * jnp.sum(info.moved.astype(jnp.float32))
+                new["safety_correction"] = final["safety_correction"] + live * jnp.sum(info.correction)
+                new["safety_agent_steps"] = final["safety_agent_steps"] + live * info.moved.shape[0]
             return (s2, new, seen | (s2.done > 0)), s2.pipeline_state
 
         (_, final, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool)), None, env.max_episode_steps)
@@ -71,7 +91,7 @@ def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, keys)
+    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety.for_evaluation())
 
     # the two policies as 2 n episodes of one vmap (flag per episode): one batch axis, so the
     # program compiles about as fast as a single policy's
@@ -98,17 +118,18 @@ def make_trajectory(trainer, n_episodes: int, seed: int):
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, keys)
+    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety)
     l0 = jax.tree.map(lambda x: x[0], layouts)
     return jax.jit(lambda params_b: episode((jax.tree.map(lambda x: x[0], params_b), jnp.array(False)), l0, keys[0])[1])
 
 
-def evaluate_scripted(env, policy, n_episodes: int, seed: int) -> dict:
+def evaluate_scripted(env, policy, n_episodes: int, seed: int, safety=None) -> dict:
     """Metrics {key: (1, n_episodes)} of a scripted ``policy`` (EnvState -> actions) on the same
-    evaluation layouts and keys as ``make_evaluator``: the row for ``summarize``."""
+    evaluation layouts and keys as ``make_evaluator``, its actions passed through the safety
+    layer of ``safety`` (a ``SafetyConfig``, or None): the row for ``summarize``."""
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, lambda _, s: policy(s.pipeline_state), layouts, keys)
+    episode = _episode_fn(env, lambda _, s: policy(s.pipeline_state), layouts, keys, safety)
     run = jax.jit(lambda: jax.vmap(lambda l, k: episode(None, l, k)[0])(layouts, keys))
     return jax.tree.map(lambda x: x[None], jax.device_get(run()))
 
@@ -116,7 +137,9 @@ def evaluate_scripted(env, policy, n_episodes: int, seed: int) -> dict:
 def summarize(per_seed: dict) -> dict:
     """Per-seed SPEC metrics (lists over seeds): entanglement_rate (% episodes with an
     entanglement event), completion_rate / idle_rate (%), eval_reward (mean episode_return_eval),
-    constraint violation counts per episode, nan_rate (% episodes)."""
+    constraint violation counts per episode, nan_rate (% episodes); with the safety layer
+    intervention_rate (% of arm-steps moved by more than epsilon, mean over episodes) and
+    safety_correction (mean correction norm per arm-step, action units)."""
     m = {k: np.asarray(v, np.float64) for k, v in per_seed.items()}
     out = {
         "entanglement_rate": 100 * m["episode_entangled"].mean(1),
@@ -131,6 +154,10 @@ def summarize(per_seed: dict) -> dict:
         "nan_rate": 100 * m["nan"].mean(1),
     }
     out.update({k: m[k].mean(1) for k in m if k.startswith("reward_")})
+    if "safety_moved" in m:
+        steps = np.maximum(m["safety_agent_steps"], 1)
+        out["intervention_rate"] = 100 * (m["safety_moved"] / steps).mean(1)
+        out["safety_correction"] = (m["safety_correction"] / steps).mean(1)
     return {k: [float(x) for x in v] for k, v in out.items()}
 
 

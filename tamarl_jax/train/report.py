@@ -26,6 +26,10 @@ METRICS = {
                    "over control steps"),
     "c3_violations": ("C3 shape violations", "/episode", "curvature, torsion and arc-length limit violations "
                       "(node counts), summed over control steps"),
+    "intervention_rate": ("safety intervention", "%", "share of arm-steps whose action the safety layer moved by "
+                          "more than its epsilon (in monitor mode: would have moved)"),
+    "safety_correction": ("safety correction", "/arm-step", "mean Euclidean norm of the safety layer's change "
+                          "of an arm's action per arm-step (action units)"),
     "nan_rate": ("non-finite episodes", "%", "share of episodes in which the physics produced a NaN or inf"),
 }
 TERMS = {
@@ -38,7 +42,7 @@ TERMS = {
 }
 LABEL_WIDTH = 34  # of the first column of the summary table
 SUMMARY_KEYS = ("completion_rate", "entanglement_rate", "idle_rate", "eval_reward", "train_reward",
-                "c1_violations", "c2_limited", "c3_violations", "nan_rate")
+                "c1_violations", "c2_limited", "c3_violations", "intervention_rate", "nan_rate")
 
 
 def describe(key: str) -> str:

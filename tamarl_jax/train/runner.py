@@ -13,12 +13,13 @@ from typing import Callable
 import jax
 import numpy as np
 
-from tamarl_jax.algos.mappo import MAPPOConfig, Trainer, make_train
+from tamarl_jax.algos.mappo import SAFETY_KEYS, MAPPOConfig, Trainer, make_train
 from tamarl_jax.train import checkpoint as ckpt
 from tamarl_jax.train import plots
 from tamarl_jax.train.progress import Progress, fmt_s
 from tamarl_jax.train.report import summary_lines
 from tamarl_jax.train.config import RunConfig, TrainConfigError, from_dict, to_dict
+from tamarl_jax.safety import SafetyConfig
 from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, make_trajectory, summarize, unstack
 
 LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return_eval", "completion_rate",
@@ -82,13 +83,14 @@ def seed_keys(rcfg: RunConfig) -> jax.Array:
 
 
 def _rows(metrics: dict) -> list[dict]:
-    m = {k: np.asarray(metrics[k]) for k in LOG_KEYS}
+    keys = LOG_KEYS + tuple(k for k in SAFETY_KEYS if k in metrics)
+    m = {k: np.asarray(metrics[k]) for k in keys}
     s, n = m["update"].shape
     rows = []
     for j in range(n):
         for i in range(s):
             r = {"update": int(m["update"][i, j]), "seed": i}
-            r.update({k: float(m[k][i, j]) for k in LOG_KEYS if k != "update"})
+            r.update({k: float(m[k][i, j]) for k in keys if k != "update"})
             rows.append(r)
     return rows
 
@@ -285,18 +287,21 @@ def _eval_notice(mcfg: MAPPOConfig, episodes: int, seed: int, seeds: int, final:
 
 
 def evaluate_baseline(policy: str, scenario: str, episodes: int, seed: int,
-                      log: Callable[[str], None] = print) -> dict:
+                      log: Callable[[str], None] = print, safety: str | SafetyConfig = "off") -> dict:
     """Evaluate a scripted baseline (``envs.scripted.BASELINES``) on ``episodes`` evaluation
-    layouts of ``scenario`` (seed ``seed``); the same metrics as a checkpoint evaluation."""
+    layouts of ``scenario`` (seed ``seed``), its actions through the safety layer ``safety`` (a
+    mode name with the default layer settings, or a ``SafetyConfig``); the same metrics as a
+    checkpoint evaluation."""
     from tamarl_jax.envs.scripted import make_baseline
 
+    scfg = SafetyConfig(mode=safety) if isinstance(safety, str) else safety
     env, pol = make_baseline(policy, scenario)
-    log(f"evaluating {policy} on {scenario}: {episodes} layouts (seed {seed}), compiling ...")
+    log(f"evaluating {policy} on {scenario}: {episodes} layouts (seed {seed}), safety layer {scfg.mode}, compiling ...")
     t = time.perf_counter()
-    summ = summarize(evaluate_scripted(env, pol, episodes, seed))
+    summ = summarize(evaluate_scripted(env, pol, episodes, seed, scfg))
     for line in summary_lines(summ, f"{policy} on {scenario} ({time.perf_counter() - t:.0f} s):"):
         log(line)
-    return {"policy": policy, "scenario": scenario, "episodes": episodes, "eval_seed": seed, **summ}
+    return {"policy": policy, "scenario": scenario, "episodes": episodes, "eval_seed": seed, "safety": scfg.mode, **summ}
 
 
 def checkpoint_location(path: str, step: int | None = None) -> tuple[str, int]:

@@ -1,0 +1,84 @@
+"""Static configuration of the safety layer (validated at construction)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+MODES = ("off", "monitor", "active")
+CONSTRAINTS = ("tp", "pairs")
+
+
+class SafetyConfigError(ValueError):
+    """A safety-layer field is out of range; the message names the field and the allowed range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyConfig:
+    """The safety layer's settings.
+
+    mode: "off" (no layer: nothing computed), "monitor" (the projection is computed and its
+    would-be change recorded, the proposed action is executed unchanged) or "active" (the
+    projected action is executed). constraint: "tp", one constraint on the action-dependent part
+    of the risk score, a1 max_jk |Lk_jk(s')| <= tau, projected in closed form (the pair of largest
+    predicted |Lk| defines the half-space); or "pairs", one constraint per arm pair,
+    a1 |Lk_jk(s')| <= tau, projected by a QP. tau: the bound (dimensionless, in units of TP;
+    with a1 = 1 a linking number), in (0, 10). epsilon: an agent-step counts as an intervention
+    when the layer moves that arm's action by more than epsilon (max-norm, action units), in
+    [0, 1). horizon: control steps of the lookahead that predicts s' (the action held), 1 to 8.
+    lookahead_contact: the lookahead includes arm and obstacle contact (as the environment
+    does) or not (cheaper, arms pass through each other in the prediction). eval_monitor: with
+    mode "off", evaluations still run the layer in monitor mode, so that every evaluation reports
+    the intervention rate the layer would have had (baselines comparable with safe runs).
+    """
+
+    mode: str = "off"
+    constraint: str = "tp"
+    tau: float = 0.35
+    epsilon: float = 1e-3
+    horizon: int = 1
+    lookahead_contact: bool = True
+    eval_monitor: bool = True
+
+    def __post_init__(self):
+        def need(ok, field, allowed):
+            if not ok:
+                raise SafetyConfigError(f"safety.{field} must be {allowed}, got {getattr(self, field)!r}")
+
+        def num(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        need(self.mode in MODES, "mode", f"one of {list(MODES)}")
+        need(self.constraint in CONSTRAINTS, "constraint", f"one of {list(CONSTRAINTS)}")
+        need(num(self.tau) and 0 < self.tau < 10, "tau", "a number in (0, 10)")
+        need(num(self.epsilon) and 0 <= self.epsilon < 1, "epsilon", "a number in [0, 1)")
+        need(isinstance(self.horizon, int) and not isinstance(self.horizon, bool) and 1 <= self.horizon <= 8,
+             "horizon", "an integer in [1, 8]")
+        need(isinstance(self.lookahead_contact, bool), "lookahead_contact", "true or false")
+        need(isinstance(self.eval_monitor, bool), "eval_monitor", "true or false")
+
+    @property
+    def enabled(self) -> bool:
+        return self.mode != "off"
+
+    def for_evaluation(self) -> "SafetyConfig":
+        """The config evaluations run: this one, or monitor mode where mode is off and
+        ``eval_monitor`` is set."""
+        if self.mode == "off" and self.eval_monitor:
+            return dataclasses.replace(self, mode="monitor")
+        return self
+
+    @staticmethod
+    def from_dict(data) -> "SafetyConfig":
+        """SafetyConfig from a mapping (a YAML ``safety:`` section); unknown fields are refused."""
+        if data is None:
+            return SafetyConfig()
+        if isinstance(data, SafetyConfig):
+            return data
+        if not isinstance(data, dict):
+            raise SafetyConfigError(f"safety must be a mapping, got {type(data).__name__}")
+        names = {f.name for f in dataclasses.fields(SafetyConfig)}
+        for k in data:
+            if k not in names:
+                raise SafetyConfigError(f"unknown field safety.{k}; allowed: {sorted(names)}")
+        return SafetyConfig(**data)

@@ -1,0 +1,100 @@
+"""The safety layer: the proposed joint action projected onto the linearised safe set.
+
+For one environment state s and a proposed joint action a0 (N, A) in [-1, 1]:
+
+1. the risk model (``safety.risk``) predicts r(a0), the pair risks a1 |Lk_jk| after the next
+   ``horizon`` control steps, and their Jacobian J = dr/da, through the rod dynamics;
+2. the action is projected onto {-1 <= a <= 1, r(a0) + J (a - a0) <= tau} (``safety.project``:
+   closed form for the single "tp" constraint, a QP for "pairs");
+3. in "active" mode the projected action is returned, in "monitor" mode a0 is, and
+   ``SafetyInfo`` records per arm whether it was (or would have been) moved by more than
+   epsilon and by how much.
+
+``make_layer(env, cfg)`` -> layer(action (N, A), env_state) -> (action, SafetyInfo); jit- and
+vmap-able (vmap it over a batch of environments), and differentiable in the action.
+"""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from tamarl_jax.safety.config import SafetyConfig
+from tamarl_jax.safety.project import project_halfspace, project_qp
+from tamarl_jax.safety.risk import linearise, linearise_max, lookahead_params
+
+
+@struct.dataclass
+class SafetyInfo:
+    """What the layer did at one step of one environment.
+
+    moved (N,) bool: the arm's action was (active) or would have been (monitor) changed by more
+    than epsilon in max-norm. correction (N,) [action units]: Euclidean norm of that change per
+    arm. risk (): the largest predicted pair risk a1 |Lk| at the proposal. risk_projected (): its
+    linearised value at the projected action. violation (): the linearised excess over tau left
+    after projecting (> 0 only when the box cannot satisfy the constraint).
+    """
+
+    moved: jax.Array
+    correction: jax.Array
+    risk: jax.Array
+    risk_projected: jax.Array
+    violation: jax.Array
+
+    @staticmethod
+    def zeros(n_arms: int, dtype=jnp.float32) -> "SafetyInfo":
+        z = jnp.zeros((), dtype)
+        return SafetyInfo(moved=jnp.zeros((n_arms,), bool), correction=jnp.zeros((n_arms,), dtype), risk=z,
+                          risk_projected=z, violation=z)
+
+
+def safety_metrics(info: SafetyInfo) -> dict:
+    """Scalar summaries (means over every leading axis): ``safety_intervention_rate`` (fraction of
+    agent-steps moved), ``safety_correction`` (mean per-arm correction norm), ``safety_violation_steps``
+    (fraction of steps whose linearised constraint could not be met)."""
+    return {"safety_intervention_rate": jnp.mean(info.moved.astype(jnp.float32)),
+            "safety_correction": jnp.mean(info.correction),
+            "safety_violation_steps": jnp.mean((info.violation > 1e-6).astype(jnp.float32))}
+
+
+def make_layer(env, cfg: SafetyConfig):
+    """layer(action (N, A), env_state) -> (executed action (N, A), SafetyInfo) for ``env`` (an
+    ``ArmsEnv``; ``env_state`` its ``EnvState``, the brax state's ``pipeline_state``). With mode
+    "off" the action passes through untouched and the info is zeros (nothing is computed)."""
+    n, a_size = env.n_arms, env.action_size
+    a1 = float(env.topo_cfg.a1)
+    p = lookahead_params(env.p, cfg.lookahead_contact)
+    tau = float(cfg.tau)
+
+    def layer(action: jax.Array, es):
+        chex.assert_shape(action, (n, a_size))
+        if not cfg.enabled:
+            return action, SafetyInfo.zeros(n, action.dtype)
+        dtype = es.rod.x.dtype
+        a0 = jax.lax.stop_gradient(action).astype(dtype)
+        ob, ws = es.layout.obstacles, es.layout.workspace
+        flat = a0.reshape(-1)
+        lo, hi = -jnp.ones_like(flat), jnp.ones_like(flat)
+        if cfg.constraint == "tp":
+            r0, J, _ = linearise_max(p, es.rod, a0, ob, ws, cfg.horizon, a1)
+        else:
+            r0, J, _ = linearise(p, es.rod, a0, ob, ws, cfg.horizon, a1)
+        r0, J = jax.lax.stop_gradient(r0), jax.lax.stop_gradient(J)
+        a_in = action.reshape(-1).astype(dtype)
+        if cfg.constraint == "tp":
+            proj = project_halfspace(a_in, J[0], r0[0], jnp.asarray(tau, dtype), lo, hi)
+        else:
+            proj = project_qp(a_in, J, r0, jnp.full(r0.shape, tau, dtype), lo, hi)
+        a_safe = proj.action.reshape(n, a_size).astype(action.dtype)
+        delta = jax.lax.stop_gradient(a_safe - action)
+        info = SafetyInfo(moved=jnp.max(jnp.abs(delta), -1) > cfg.epsilon,
+                          correction=jnp.linalg.norm(delta, axis=-1),
+                          risk=jnp.max(r0),
+                          risk_projected=jax.lax.stop_gradient(jnp.max(r0 + J @ (proj.action - a_in))),
+                          violation=jax.lax.stop_gradient(proj.violation))
+        out = a_safe if cfg.mode == "active" else action
+        return out, info
+
+    return layer
