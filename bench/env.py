@@ -10,7 +10,11 @@ under a ``vmap`` over S seeds, where the lazy auto-reset's ``lax.cond`` is batch
 branches (a fresh reset of every env) run on every step, against the reset pool (one fresh
 episode per env drawn at the start of the T-step rollout, as ``MAPPOConfig.reset_pool`` = 1
 does), printed as a ratio.
-Run: ``python bench/env.py [--scenarios simple,medium,complex] [--batch-sizes ...] [--seeds S] [--out f.json]``.
+With ``--safety tp,pairs`` it also times the step with the safety layer (``tamarl_jax.safety``)
+active in each listed constraint mode (lookahead horizon 1, contact on) against the same rollout
+with the layer off, printed as a ratio.
+Run: ``python bench/env.py [--scenarios simple,medium,complex] [--batch-sizes ...] [--seeds S]
+[--safety tp,pairs] [--out f.json]``.
 """
 
 from __future__ import annotations
@@ -31,9 +35,16 @@ from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper  # noqa: E402
 from tamarl_jax.physics import RodParams  # noqa: E402
 
 
-def rollout_program(env, steps: int):
+def rollout_program(env, steps: int, safety=None):
+    """jit of a T-step auto-resetting rollout of B envs under uniform random actions, passed
+    through the safety layer of ``safety`` (a SafetyConfig) when given."""
     venv = AutoResetWrapper(VmapWrapper(env))
     n, a = env.n_arms, env.action_size
+    layer = None
+    if safety is not None:
+        from tamarl_jax.safety import make_layer
+
+        layer = jax.vmap(make_layer(env, safety))
 
     @jax.jit
     def run(keys):
@@ -41,6 +52,8 @@ def rollout_program(env, steps: int):
 
         def body(s, t):
             act = jax.random.uniform(jax.random.fold_in(keys[0], t), (keys.shape[0], n, a), minval=-1.0, maxval=1.0)
+            if layer is not None:
+                act, _ = layer(act, s.pipeline_state)
             s = venv.step(s, act)
             return s, s.reward.mean()
 
@@ -88,6 +101,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-reference", action="store_true", help="skip the reference physics model")
     ap.add_argument("--seeds", type=int, default=0, help="also time B envs under a vmap over this many seeds: "
                                                           "lazy reset against the reset pool")
+    ap.add_argument("--safety", default="", help="also time the step with the safety layer active in these "
+                                                  "constraint modes (comma-separated: tp, pairs)")
     args = ap.parse_args(argv)
     hw = hardware()
     print(f"# environment benchmark on {hw['device']} ({hw['backend']}), JAX {hw['jax']}, {hw['cpu_count']} CPU cores")
@@ -133,7 +148,29 @@ def main(argv=None) -> dict:
                 seed_rows.append(row)
                 print(f"{name:>8} {b:>6} {row['lazy_env_steps_per_s']:>16.0f} {row['pool_env_steps_per_s']:>16.0f} "
                       f"{row['ratio_pool_vs_lazy']:>5.2f}x", flush=True)
-    result = {"hardware": hw, "rows": rows, "seed_vmap_rows": seed_rows}
+    safety_rows = []
+    if args.safety:
+        from tamarl_jax.safety import SafetyConfig
+
+        modes = args.safety.split(",")
+        print(f"# safety layer active (lookahead 1 control step, contact on) vs off, {args.steps}-step rollouts")
+        print(f"{'scenario':>8} {'batch':>6} {'constraint':>10} {'compile_s':>9} {'env-steps/s':>12} {'off':>10} {'ratio':>6}")
+        for name in args.scenarios.split(","):
+            env = make_env(name)
+            off = rollout_program(env, args.steps)
+            for mode in modes:
+                run = rollout_program(env, args.steps, SafetyConfig(mode="active", constraint=mode))
+                for b in csv_ints(args.batch_sizes):
+                    keys = jax.random.split(jax.random.PRNGKey(0), b)
+                    _, t_off = time_compiled(off, keys, repeats=3, min_seconds=0.0)
+                    compile_s, t_on = time_compiled(run, keys, repeats=3, min_seconds=0.0)
+                    row = {"scenario": name, "batch": b, "steps": args.steps, "constraint": mode, "compile_s": compile_s,
+                           "env_steps_per_s": b * args.steps / t_on, "off_env_steps_per_s": b * args.steps / t_off,
+                           "ratio_vs_off": t_off / t_on}
+                    safety_rows.append(row)
+                    print(f"{name:>8} {b:>6} {mode:>10} {compile_s:>9.1f} {row['env_steps_per_s']:>12.0f} "
+                          f"{row['off_env_steps_per_s']:>10.0f} {row['ratio_vs_off']:>5.2f}x", flush=True)
+    result = {"hardware": hw, "rows": rows, "seed_vmap_rows": seed_rows, "safety_rows": safety_rows}
     write_json(args.out, result)
     return result
 

@@ -154,7 +154,8 @@ def test_ppo_update_moves_policy_toward_rewarded_action():
         adv, ret = gae(r[None], v[None], jnp.ones((1, b)), jnp.full((1, b), 0.99), jnp.zeros(b), 0.95)
         vn = vn.update(ret)
         batch = Batch(obs=obs, global_state=gs, u=u, log_prob=logp, value_raw=raw, advantage=adv[0],
-                      target=ret[0], status=jnp.zeros(b, jnp.int32))
+                      target=ret[0], status=jnp.zeros(b, jnp.int32),
+                      next_status=jnp.zeros(b, jnp.int32))
         params, opt, info = ppo_update(cfg, actor, critic, tx, params, opt, vn, batch, k2)
         return (params, opt, vn), (jnp.mean(r), info["pg_loss"])
 
@@ -186,7 +187,8 @@ def test_value_clip_is_centred_on_the_rollout_prediction():
     vn = ValueNorm.init().update(jnp.full((b,), 5.0) + jax.random.normal(key, (b,)))
     target = vn.denormalize(jax.random.normal(jax.random.fold_in(key, 2), (b,)))
     batch = Batch(obs=obs, global_state=gs, u=u, log_prob=logp, value_raw=raw,
-                  advantage=jnp.linspace(-1, 1, b), target=target, status=jnp.zeros(b, jnp.int32))
+                  advantage=jnp.linspace(-1, 1, b), target=target, status=jnp.zeros(b, jnp.int32),
+                      next_status=jnp.zeros(b, jnp.int32))
     _, clipped = ppo_loss(params, cfg, actor, critic, vn, batch)
     _, plain = ppo_loss(params, dataclasses.replace(cfg, value_clip=0.0), actor, critic, vn, batch)
     np.testing.assert_allclose(float(clipped["value_loss"]), float(plain["value_loss"]), rtol=1e-6)

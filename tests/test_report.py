@@ -21,7 +21,22 @@ def _per_seed(seeds=2, layouts=3, seed=0):
     rng = np.random.default_rng(seed)
     m = {k: rng.uniform(0, 1, (seeds, layouts)) for k in EVAL_KEYS}
     m.update({f"reward_{k}": rng.normal(size=(seeds, layouts)) for k in term_weights(_Env)})
+    # the safety layer's sums: arm-steps moved of 2 arms x 50 steps, correction norms
+    m["safety_agent_steps"] = np.full((seeds, layouts), 100.0)
+    m["safety_moved"] = rng.integers(0, 101, (seeds, layouts)).astype(float)
+    m["safety_correction"] = rng.uniform(0, 30, (seeds, layouts))
     return m
+
+
+def test_intervention_rate_is_the_share_of_arm_steps_moved():
+    per = _per_seed()
+    per["safety_moved"] = np.array([[10.0, 30.0, 50.0], [0.0, 0.0, 100.0]])
+    per["safety_agent_steps"] = np.array([[100.0, 100.0, 100.0], [200.0, 100.0, 100.0]])
+    s = summarize(per)
+    np.testing.assert_allclose(s["intervention_rate"], [30.0, 100 / 3])
+    np.testing.assert_allclose(s["safety_correction"], (per["safety_correction"] / per["safety_agent_steps"]).mean(1))
+    plain = {k: v for k, v in _per_seed().items() if not k.startswith("safety_")}
+    assert "intervention_rate" not in summarize(plain)  # no layer, no figure
 
 
 def test_every_reported_metric_is_described_and_documented():

@@ -126,7 +126,8 @@ def test_clipped_policy_loss_matches_hand_computed_values():
     ratio = jnp.array([0.5, 1.05, 1.5, 0.5, 1.05, 1.5])
     adv = jnp.array([2.0, 2.0, 2.0, -2.0, -2.0, -2.0])
     batch = M.Batch(obs=obs, global_state=gs, u=u, log_prob=logp_new - jnp.log(ratio), value_raw=jnp.zeros(6),
-                    advantage=adv, target=jnp.zeros(6), status=jnp.zeros(6, jnp.int32))
+                    advantage=adv, target=jnp.zeros(6), status=jnp.zeros(6, jnp.int32),
+                    next_status=jnp.zeros(6, jnp.int32))
     from tamarl_jax.algos.value_norm import ValueNorm
 
     _, info = M.ppo_loss(params, cfg, actor, critic, ValueNorm.init(0.999), batch)
@@ -199,3 +200,36 @@ def test_stochastic_act_is_the_squashed_sample_of_the_policy():
     np.testing.assert_allclose(np.asarray(tr.act(ts.params, obs, key, deterministic=False)), np.asarray(a), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(a), np.tanh(np.asarray(u)), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(tr.act(ts.params, obs)), np.tanh(np.asarray(mean)), rtol=1e-6)
+
+
+def test_risk_head_learns_on_the_next_states_status_weighted_by_lambda_topo():
+    """Transition.next_status is the status of s_t+1 (the final pre-reset state at an episode's
+    end: STATUS[EP_LEN]); the risk head's loss is the cross-entropy of its logits against it,
+    added to the PPO loss with weight risk_head_coef."""
+    cfg = M.MAPPOConfig.for_algo("ta_mappo", num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3,
+                                 risk_head_coef=0.02)
+    tr = M.make_train(cfg, env=StubEnv(truncate=False))
+    ts = tr.init(jax.random.PRNGKey(0))
+    traj, _, _, _, _ = jax.jit(tr.collect)(ts)
+    t_in_episode = np.arange(12) % EP_LEN
+    np.testing.assert_array_equal(np.asarray(traj.next_status), np.repeat(STATUS[t_in_episode + 1][:, None], 2, 1))
+    critic = nets.Critic(hidden=(8,), risk_classes=3)
+    actor = nets.Actor(1, hidden=(8,))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (6, 3))
+    gs = jax.random.normal(jax.random.PRNGKey(5), (6, 4))
+    params = {"actor": actor.init(jax.random.PRNGKey(2), obs), "critic": critic.init(jax.random.PRNGKey(3), gs, obs)}
+    status = jnp.array([0, 1, 2, 2, 1, 0])
+    batch = M.Batch(obs=obs, global_state=gs, u=jnp.zeros((6, 1)), log_prob=jnp.zeros(6), value_raw=jnp.zeros(6),
+                    advantage=jnp.linspace(-1, 1, 6), target=jnp.zeros(6), status=jnp.zeros(6, jnp.int32),
+                    next_status=status)
+    from tamarl_jax.algos.value_norm import ValueNorm
+
+    total, info = M.ppo_loss(params, cfg, actor, critic, ValueNorm.init(0.999), batch)
+    _, logits = critic.apply(params["critic"], gs, obs)
+    z = np.asarray(logits, np.float64)
+    logp = z - np.log(np.exp(z).sum(-1, keepdims=True))
+    ce = -np.mean(logp[np.arange(6), np.asarray(status)])
+    np.testing.assert_allclose(float(info["risk_head_loss"]), ce, rtol=1e-5)
+    without = dataclasses.replace(cfg, risk_head_coef=1e-12)
+    total0, _ = M.ppo_loss(params, without, actor, critic, ValueNorm.init(0.999), batch)
+    np.testing.assert_allclose(float(total - total0), 0.02 * ce, rtol=1e-4)

@@ -88,6 +88,11 @@ class MAPPOConfig:
     its log-probability stay the policy's proposal, so PPO treats the layer as part of the
     environment (the transition and reward follow the projected action; the ratio is that of the
     proposal's probability). Monitor computes the projection and only records it.
+    risk_head_coef: lambda_topo, the weight of the auxiliary topology-risk loss (SPEC: 0.02 in
+    TA-MAPPO's full configuration; 0 = no head): the critic's torso gets a 3-class head
+    predicting the topology status (SAFE / WARNING / ENTANGLED) of the next state, trained by
+    cross-entropy on every agent-transition of the rollout, the on-policy counterpart of the
+    off-policy methods' dual experience pool.
     """
 
     algo: str = "ta_mappo"
@@ -119,6 +124,7 @@ class MAPPOConfig:
     time_limit: str = "terminal"
     reset_pool: int = 1
     safety: SafetyConfig = SafetyConfig()
+    risk_head_coef: float = 0.0
 
     @staticmethod
     def for_algo(algo: str, **fields) -> "MAPPOConfig":
@@ -162,6 +168,7 @@ class MAPPOConfig:
         need(is_num(self.init_log_std) and -10 < self.init_log_std < 2, "init_log_std", "in (-10, 2)")
         need(is_num(self.value_norm_beta) and 0 < self.value_norm_beta < 1, "value_norm_beta", "in (0, 1)")
         need(isinstance(self.safety, SafetyConfig), "safety", "a SafetyConfig")
+        need(is_num(self.risk_head_coef) and 0 <= self.risk_head_coef <= 10, "risk_head_coef", "in [0, 10]")
         return self
 
     def check_batch(self, n_arms: int) -> int:
@@ -201,7 +208,8 @@ class Transition:
     centre of the value clip), reward (E, N) with non-finite entries replaced by 0, done (E,),
     gamma (E,) discount of the step, bootstrap (E, N) gamma * V(final pre-reset state) on
     truncated steps (else 0; 0 where non-finite; such steps, from a NaN physics step, are counted
-    in the ``nonfinite_steps`` metric), status (E,) topology status of s_t.
+    in the ``nonfinite_steps`` metric), status (E,) topology status of s_t, next_status (E,) that
+    of s_t+1 (the final, pre-reset state where the episode ended).
     """
 
     obs: jax.Array
@@ -215,6 +223,7 @@ class Transition:
     gamma: jax.Array
     bootstrap: jax.Array
     status: jax.Array
+    next_status: jax.Array
 
 
 @struct.dataclass
@@ -229,6 +238,7 @@ class Batch:
     advantage: jax.Array
     target: jax.Array
     status: jax.Array
+    next_status: jax.Array
 
 
 @struct.dataclass
@@ -297,7 +307,8 @@ def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Cri
     ratio = jnp.exp(log_ratio)
     adv = (mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8)
     pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv))
-    v = critic.apply(params["critic"], mb.global_state, mb.obs)
+    out = critic.apply(params["critic"], mb.global_state, mb.obs)
+    v, logits = out if isinstance(out, tuple) else (out, None)
     tgt = vn.normalize(mb.target)
     v_err = jnp.square(v - tgt)
     if cfg.value_clip > 0:
@@ -311,10 +322,21 @@ def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Cri
     if aux_loss is not None:
         aux = aux_loss(params, mb)
         total = total + aux
-    info = {"pg_loss": pg, "value_loss": v_loss, "entropy": ent, "aux_loss": aux,
+    risk = jnp.zeros(())
+    if logits is not None:
+        risk = risk_head_loss(logits, mb.next_status)
+        total = total + cfg.risk_head_coef * risk
+    info = {"pg_loss": pg, "value_loss": v_loss, "entropy": ent, "aux_loss": aux, "risk_head_loss": risk,
             "approx_kl": jnp.mean((ratio - 1) - log_ratio),
             "clip_frac": jnp.mean((jnp.abs(ratio - 1) > cfg.clip_eps).astype(jnp.float32))}
     return total, info
+
+
+def risk_head_loss(logits: jax.Array, status: jax.Array) -> jax.Array:
+    """Mean cross-entropy [nats] of the risk head's logits (B, 3) against the observed topology
+    status (B,) of the next state."""
+    logp = jax.nn.log_softmax(logits, axis=-1)
+    return -jnp.mean(jnp.take_along_axis(logp, status[:, None].astype(jnp.int32), axis=-1))
 
 
 def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: optax.GradientTransformation,
@@ -371,7 +393,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     env = make_env_for(cfg) if env is None else env
     n, a_size = env.n_arms, env.action_size
     actor = nets.Actor(a_size, hidden=cfg.hidden, init_log_std=cfg.init_log_std)
-    critic = nets.Critic(hidden=cfg.hidden)
+    critic = nets.Critic(hidden=cfg.hidden, risk_classes=3 if cfg.risk_head_coef > 0 else 0)
     tx = _optimizer(cfg, cfg.check_batch(n))
     venv = VmapWrapper(env)
     auto = AutoResetWrapper(venv)
@@ -382,13 +404,15 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
 
     def v_step(s, act, pool, pool_index):
         """Auto-resetting step of the batch of envs (from ``pool`` when ``cfg.reset_pool``) that
-        also returns the pre-reset global states and observations and the new pool index."""
+        also returns the pre-reset (global states, observations, topology statuses) and the new
+        pool index."""
         em = s.info["episode_metrics"]
         nxt = venv.step(s, act)
+        final = (nxt.info["global_state"], nxt.obs, nxt.pipeline_state.topo.status)
         if pool is None:
-            return auto.reset_done(nxt, em), nxt.info["global_state"], nxt.obs, pool_index
+            return auto.reset_done(nxt, em), final, pool_index
         s2, pool_index = auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
-        return s2, nxt.info["global_state"], nxt.obs, pool_index
+        return s2, final, pool_index
 
     def inputs(params, obs, gs=None):
         """The networks' inputs: ``obs`` (and ``gs``) normalised by ``params["obs_norm"]``; unchanged without obs_norm."""
@@ -401,7 +425,8 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         """Normalised V (..., N) of each arm from the global state (..., G) and its observation (..., N, O)."""
         obs, gs = inputs(params, obs, gs)
         g = jnp.broadcast_to(gs[..., None, :], gs.shape[:-1] + (n, gs.shape[-1]))
-        return critic.apply(params["critic"], g, obs)
+        out = critic.apply(params["critic"], g, obs)
+        return out[0] if isinstance(out, tuple) else out
 
     def values(params, vn, gs, obs):
         return vn.denormalize(raw_values(params, gs, obs))
@@ -437,14 +462,14 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         v = vn.denormalize(v_raw)
         status = s.pipeline_state.topo.status
         gamma = step_discount(cfg, status, topo_cfg, control_steps)
-        s2, final_gs, final_obs, pool_index = v_step(s, act, pool, pool_index)
+        s2, (final_gs, final_obs, next_status), pool_index = v_step(s, act, pool, pool_index)
         boot = truncation_bootstrap(cfg, gamma, s2.info["truncated"], values(params, vn, final_gs, final_obs))
         reward = s2.info["arm_rewards"]
         bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
         boot = jnp.where(jnp.isfinite(boot), boot, 0.0)
         tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
-                        done=s2.done, gamma=gamma, bootstrap=boot, status=status)
+                        done=s2.done, gamma=gamma, bootstrap=boot, status=status, next_status=next_status)
         ep_done = s2.info["episode_done"]
         ep = {k_: jnp.sum(ep_done * s2.info["episode_metrics"][k_]) for k_ in EPISODE_KEYS}
         ep["episode_entangle_events"] = jnp.sum(ep_done * s2.info["episode_metrics"]["episode_entangle_events"])
@@ -485,7 +510,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         obs_in, gs_in = inputs(params, traj.obs, gs)
         batch = Batch(obs=flat(obs_in), global_state=flat(gs_in), u=flat(traj.u),
                       log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv),
-                      target=flat(ret), status=flat(bt(traj.status)))
+                      target=flat(ret), status=flat(bt(traj.status)), next_status=flat(bt(traj.next_status)))
         key, k = jax.random.split(key)
         params, opt_state, info = ppo_update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k,
                                              hooks.aux_loss)

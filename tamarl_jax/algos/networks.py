@@ -40,16 +40,22 @@ class Actor(nn.Module):
 
 class Critic(nn.Module):
     """Centralised, agent-specific critic: (global state (..., G), the agent's own local
-    observation (..., O), which carries its one-hot) -> normalised V (...)."""
+    observation (..., O), which carries its one-hot) -> normalised V (...). With
+    ``risk_classes`` > 0 it also returns logits (..., risk_classes) of a topology-risk head on the
+    same torso (the auxiliary task of TA-MAPPO: the topology status of the next state)."""
 
     hidden: Sequence[int] = (128, 128)
+    risk_classes: int = 0
 
     @nn.compact
-    def __call__(self, global_state: jax.Array, agent_obs: jax.Array) -> jax.Array:
+    def __call__(self, global_state: jax.Array, agent_obs: jax.Array):
         x = jnp.concatenate([global_state, agent_obs], axis=-1)
         for h in self.hidden:
             x = nn.tanh(_dense(h, np.sqrt(2))(x))
-        return _dense(1, 1.0)(x)[..., 0]
+        v = _dense(1, 1.0)(x)[..., 0]
+        if self.risk_classes:
+            return v, _dense(self.risk_classes, 0.01)(x)
+        return v
 
 
 def base_dist(mean: jax.Array, log_std: jax.Array) -> distrax.Normal:

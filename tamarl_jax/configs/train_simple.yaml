@@ -20,6 +20,10 @@ mappo:
   clip_eps: 0.10
   ent_coef: 0.0
   hidden: [128, 128]
+# the safety layer is off; its monitor pass is skipped in this CPU-sized job's evaluations (it
+# would add the lookahead's cost to each, docs/safety.md): set eval_monitor true to report the
+# intervention rate, or train with it (--safety active)
+safety: {eval_monitor: false}
 run:
   seeds: 2
   chunk_updates: 10

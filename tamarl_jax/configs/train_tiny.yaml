@@ -16,6 +16,9 @@ mappo:
   epochs: 2
   minibatch_size: 64
   hidden: [32, 32]
+# the tests' evaluations skip the safety layer's monitor pass (its lookahead is compiled and
+# tested in tests/test_safety.py)
+safety: {eval_monitor: false}
 run:
   seeds: 2
   chunk_updates: 2

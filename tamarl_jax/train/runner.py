@@ -24,7 +24,7 @@ from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, make_tr
 
 LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return_eval", "completion_rate",
             "episode_entangled", "idle_rate", "step_reward", "loss", "pg_loss", "value_loss", "entropy", "approx_kl",
-            "clip_frac", "grad_norm", "log_std", "nonfinite_steps", "reset_pool_reused")
+            "clip_frac", "grad_norm", "log_std", "nonfinite_steps", "reset_pool_reused", "risk_head_loss")
 
 
 @dataclasses.dataclass
