@@ -6,6 +6,8 @@
 #   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, tamarl_jax/configs/train_medium_gpu.yaml
 #   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, tamarl_jax/configs/train_medium_gpu.yaml, up to STEPS
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
+#   bench/gpu_suite.sh safety  the env step with the safety layer off and active (tp, pairs), and the layer on the
+#                              wrap scenario and the blind controller (bench/safety.py; time limits sum to ~8 min)
 #   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
 #                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
 #                              BUDGET s each (three processes share the GPU, so the budget may stop them first)
@@ -39,6 +41,10 @@ short)
   run phys 90 physics.py --scenarios complex,simple --batch-sizes 4096 --no-peer
   run env 90 env.py --scenarios complex,simple --batch-sizes 4096
   run train 60 train.py --scenarios simple --algos ta_mappo --seeds 4 --num-envs 256 --updates 2
+  ;;
+safety)
+  run env_safety 200 env.py --scenarios simple,medium --batch-sizes 1024,4096 --safety tp,pairs --no-reference
+  run safety 280 safety.py --scenario simple --episodes 64 --parts wrap,reach
   ;;
 learn)
   BUDGET=${BUDGET:-230}
