@@ -27,6 +27,11 @@ def test_interval_matches_a_written_out_stratified_bootstrap():
     width = ref_hi - ref_lo
     assert abs(lo - ref_lo) < 0.01 * width and abs(hi - ref_hi) < 0.01 * width
     assert lo < m < hi
+    # the same interval whatever NumPy's global generator did before, which it leaves as it was
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy()
+    assert mean_ci(s, reps=20_000) == (m, lo, hi)
+    np.testing.assert_array_equal(np.random.get_state()[1], before)
 
 
 def test_coverage_of_the_mean_on_normal_samples_is_near_nominal():

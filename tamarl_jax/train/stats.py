@@ -28,9 +28,16 @@ def mean_ci(scores, reps: int = 20_000, confidence: float = 0.95, seed: int = 0)
     if s.shape[0] == 1:
         m = float(s.mean())
         return m, m, m
-    with warnings.catch_warnings():  # arch (under rliable) deprecates the RandomState that rliable passes
-        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
-        point, interval = rly.get_interval_estimates(
-            {"x": s}, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps,
-            confidence_interval_size=confidence, random_state=np.random.RandomState(seed))
+    # rliable draws part of its resampling from NumPy's global generator besides the RandomState
+    # it is given: seed that too, for this call only, so the interval depends on ``seed`` alone
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch (under rliable) deprecates the RandomState that rliable passes
+            warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+            point, interval = rly.get_interval_estimates(
+                {"x": s}, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps,
+                confidence_interval_size=confidence, random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(saved)
     return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
