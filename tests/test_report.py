@@ -25,6 +25,7 @@ def _per_seed(seeds=2, layouts=3, seed=0):
     m["safety_agent_steps"] = np.full((seeds, layouts), 100.0)
     m["safety_moved"] = rng.integers(0, 101, (seeds, layouts)).astype(float)
     m["safety_correction"] = rng.uniform(0, 30, (seeds, layouts))
+    m["safety_qp_fallbacks"] = rng.integers(0, 3, (seeds, layouts)).astype(float)
     return m
 
 

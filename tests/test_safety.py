@@ -204,8 +204,14 @@ def two_arm_case():
 
 
 def test_active_layer_meets_the_linearised_bound_monitor_changes_nothing_and_vmaps(two_arm_case):
+    from tamarl_jax.safety.project import Projection
+
     env, es, a, r0, reach = two_arm_case
     tau = r0 - 0.5 * reach                       # feasible inside the box, but not at the proposal
+    # a QP whose interior-point iteration failed: counted, and the closed form stands in
+    nan_qp = lambda a0, *_: Projection(action=jnp.full_like(a0, jnp.nan), multiplier=jnp.zeros(1, a0.dtype),
+                                       violation=jnp.zeros((), a0.dtype))
+    failing = make_layer(env, SafetyConfig(mode="active", constraint="pairs", tau=tau, lookahead_contact=False), qp=nan_qp)
     layers = {}
     for c in ("tp", "pairs"):
         kw = dict(constraint=c, lookahead_contact=False)
@@ -217,9 +223,12 @@ def test_active_layer_meets_the_linearised_bound_monitor_changes_nothing_and_vma
 
     def run(a, es, batch_a, batch_s):
         # one program for every layer (they share the lookahead), and the "tp" layer vmapped
-        return {c: tuple(f(a, es) for f in fs) for c, fs in layers.items()}, jax.vmap(layers["tp"][0])(batch_a, batch_s)
+        return ({c: tuple(f(a, es) for f in fs) for c, fs in layers.items()}, jax.vmap(layers["tp"][0])(batch_a, batch_s),
+                failing(a, es))
 
-    out, (a_vm, info_vm) = jax.jit(run)(a, es, batch_a, batch_s)
+    out, (a_vm, info_vm), (a_fail, info_fail) = jax.jit(run)(a, es, batch_a, batch_s)
+    assert bool(info_fail.fallback) and not bool(out["pairs"][0][1].fallback)
+    np.testing.assert_allclose(np.asarray(a_fail), np.asarray(out["tp"][0][0]), atol=1e-6)  # one pair: = tp
     for c, ((a_act, info), (a_mon, info_m), (a_l, info_l)) in out.items():
         np.testing.assert_array_equal(np.asarray(a_mon), np.asarray(a))     # monitor: a no-op
         assert float(info.risk) == pytest.approx(r0, rel=1e-4), c

@@ -41,7 +41,7 @@ from tamarl_jax.algos.gae import gae
 from tamarl_jax.algos.obs_norm import RunningMoments
 from tamarl_jax.algos.value_norm import ValueNorm
 from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper
-from tamarl_jax.safety import SafetyConfig, make_layer
+from tamarl_jax.safety import SafetyConfig, make_layer, safety_metrics
 from tamarl_jax.topology import dynamic_discount
 
 ALGOS = {
@@ -254,7 +254,7 @@ class TrainState:
     env_steps: jax.Array
 
 
-SAFETY_KEYS = ("safety_intervention_rate", "safety_correction", "safety_violation_steps")
+SAFETY_KEYS = ("safety_intervention_rate", "safety_correction", "safety_violation_steps", "safety_qp_fallbacks")
 EPISODE_KEYS = ("episode_return", "episode_return_eval", "completion_rate", "episode_entangled", "idle_rate",
                 "c1_violations", "c2_limited", "c3_violations")
 
@@ -477,9 +477,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         ep["step_reward"] = jnp.mean(reward)
         ep["nonfinite_steps"] = jnp.sum(bad)
         if safety_layer is not None:
-            ep["safety_intervention_rate"] = jnp.mean(sinfo.moved.astype(jnp.float32))
-            ep["safety_correction"] = jnp.mean(sinfo.correction)
-            ep["safety_violation_steps"] = jnp.mean((sinfo.violation > 1e-6).astype(jnp.float32))
+            ep.update(safety_metrics(sinfo))
         return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
     bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from tamarl_jax.safety.config import SafetyConfig
-from tamarl_jax.safety.project import project_halfspace, project_qp
+from tamarl_jax.safety.project import Projection, project_halfspace, project_qp
 from tamarl_jax.safety.risk import linearise, linearise_max, lookahead_params
 
 
@@ -34,7 +34,9 @@ class SafetyInfo:
     than epsilon in max-norm. correction (N,) [action units]: Euclidean norm of that change per
     arm. risk (): the largest predicted pair risk a1 |Lk| at the proposal. risk_projected (): its
     linearised value at the projected action. violation (): the linearised excess over tau left
-    after projecting (> 0 only when the box cannot satisfy the constraint).
+    after projecting (> 0 only when the box cannot satisfy the constraint). fallback () bool: the
+    QP of "pairs" returned a non-finite action (its interior-point iteration failed) and the
+    closed-form projection of the largest pair was used instead.
     """
 
     moved: jax.Array
@@ -42,27 +44,31 @@ class SafetyInfo:
     risk: jax.Array
     risk_projected: jax.Array
     violation: jax.Array
+    fallback: jax.Array
 
     @staticmethod
     def zeros(n_arms: int, dtype=jnp.float32) -> "SafetyInfo":
         z = jnp.zeros((), dtype)
         return SafetyInfo(moved=jnp.zeros((n_arms,), bool), correction=jnp.zeros((n_arms,), dtype), risk=z,
-                          risk_projected=z, violation=z)
+                          risk_projected=z, violation=z, fallback=jnp.zeros((), bool))
 
 
 def safety_metrics(info: SafetyInfo) -> dict:
     """Scalar summaries (means over every leading axis): ``safety_intervention_rate`` (fraction of
     agent-steps moved), ``safety_correction`` (mean per-arm correction norm), ``safety_violation_steps``
-    (fraction of steps whose linearised constraint could not be met)."""
+    (fraction of steps whose linearised constraint could not be met), ``safety_qp_fallbacks``
+    (fraction of steps on which the QP failed and the one-constraint projection stood in)."""
     return {"safety_intervention_rate": jnp.mean(info.moved.astype(jnp.float32)),
             "safety_correction": jnp.mean(info.correction),
-            "safety_violation_steps": jnp.mean((info.violation > 1e-6).astype(jnp.float32))}
+            "safety_violation_steps": jnp.mean((info.violation > 1e-6).astype(jnp.float32)),
+            "safety_qp_fallbacks": jnp.mean(info.fallback.astype(jnp.float32))}
 
 
-def make_layer(env, cfg: SafetyConfig):
+def make_layer(env, cfg: SafetyConfig, qp=project_qp):
     """layer(action (N, A), env_state) -> (executed action (N, A), SafetyInfo) for ``env`` (an
     ``ArmsEnv``; ``env_state`` its ``EnvState``, the brax state's ``pipeline_state``). With mode
-    "off" the action passes through untouched and the info is zeros (nothing is computed)."""
+    "off" the action passes through untouched and the info is zeros (nothing is computed).
+    ``qp``: the multi-constraint projection of "pairs" (``project_qp``'s signature)."""
     n, a_size = env.n_arms, env.action_size
     a1 = float(env.topo_cfg.a1)
     p = lookahead_params(env.p, cfg.lookahead_contact)
@@ -83,17 +89,27 @@ def make_layer(env, cfg: SafetyConfig):
             r0, J, _ = linearise(p, es.rod, a0, ob, ws, cfg.horizon, a1)
         r0, J = jax.lax.stop_gradient(r0), jax.lax.stop_gradient(J)
         a_in = action.reshape(-1).astype(dtype)
+        fallback = jnp.zeros((), bool)
         if cfg.constraint == "tp":
             proj = project_halfspace(a_in, J[0], r0[0], jnp.asarray(tau, dtype), lo, hi)
         else:
-            proj = project_qp(a_in, J, r0, jnp.full(r0.shape, tau, dtype), lo, hi)
+            proj = qp(a_in, J, r0, jnp.full(r0.shape, tau, dtype), lo, hi)
+            # an interior-point failure (non-finite iterate) is counted and replaced by the exact
+            # projection for the largest pair, never executed
+            fallback = ~jnp.all(jnp.isfinite(proj.action)) | ~jnp.isfinite(proj.violation)
+            i = jnp.argmax(r0)
+            one = project_halfspace(a_in, J[i], r0[i], jnp.asarray(tau, dtype), lo, hi)
+            proj = Projection(
+                action=jnp.where(fallback, one.action, proj.action),
+                multiplier=jnp.where(fallback, 0.0, proj.multiplier),
+                violation=jnp.where(fallback, one.violation, proj.violation))
         a_safe = proj.action.reshape(n, a_size).astype(action.dtype)
         delta = jax.lax.stop_gradient(a_safe - action)
         info = SafetyInfo(moved=jnp.max(jnp.abs(delta), -1) > cfg.epsilon,
                           correction=jnp.linalg.norm(delta, axis=-1),
                           risk=jnp.max(r0),
                           risk_projected=jax.lax.stop_gradient(jnp.max(r0 + J @ (proj.action - a_in))),
-                          violation=jax.lax.stop_gradient(proj.violation))
+                          violation=jax.lax.stop_gradient(proj.violation), fallback=fallback)
         out = a_safe if cfg.mode == "active" else action
         return out, info
 

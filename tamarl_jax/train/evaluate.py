@@ -22,7 +22,7 @@ def term_weights(env) -> dict:
     return {k: sign * float(getattr(w, k)) for k, sign in ARM_TERMS}
 
 
-SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps")
+SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safety_qp_fallbacks")
 
 
 def _episode_fn(env, act, layouts, keys, safety=None):
@@ -31,7 +31,8 @@ def _episode_fn(env, act, layouts, keys, safety=None):
     ``SafetyConfig``; None or mode "off": no layer); see ``make_evaluator``. With a layer the
     metrics add ``safety_moved`` (arm-steps moved by more than epsilon, or that would have been
     in monitor mode), ``safety_correction`` (sum of the per-arm correction norms) and
-    ``safety_agent_steps`` (arm-steps), each summed up to the step where the episode ended."""
+    ``safety_agent_steps`` (arm-steps) and ``safety_qp_fallbacks`` (steps whose QP failed and the
+    one-constraint projection stood in), each summed up to the step where the episode ended."""
     from tamarl_jax.safety import make_layer
 
     weights = term_weights(env)
@@ -59,6 +60,7 @@ def _episode_fn(env, act, layouts, keys, safety=None):
                 new["safety_moved"] = final["safety_moved"] + live * jnp.sum(info.moved.astype(jnp.float32))
                 new["safety_correction"] = final["safety_correction"] + live * jnp.sum(info.correction)
                 new["safety_agent_steps"] = final["safety_agent_steps"] + live * info.moved.shape[0]
+                new["safety_qp_fallbacks"] = final["safety_qp_fallbacks"] + live * info.fallback.astype(jnp.float32)
             return (s2, new, seen | (s2.done > 0)), s2.pipeline_state
 
         (_, final, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool)), None, env.max_episode_steps)
@@ -158,6 +160,7 @@ def summarize(per_seed: dict) -> dict:
         steps = np.maximum(m["safety_agent_steps"], 1)
         out["intervention_rate"] = 100 * (m["safety_moved"] / steps).mean(1)
         out["safety_correction"] = (m["safety_correction"] / steps).mean(1)
+        out["safety_qp_fallbacks"] = m["safety_qp_fallbacks"].mean(1)
     return {k: [float(x) for x in v] for k, v in out.items()}
 
 

@@ -30,6 +30,8 @@ METRICS = {
                           "more than its epsilon (in monitor mode: would have moved)"),
     "safety_correction": ("safety correction", "/arm-step", "mean Euclidean norm of the safety layer's change "
                           "of an arm's action per arm-step (action units)"),
+    "safety_qp_fallbacks": ("safety QP fallbacks", "/episode", "steps per episode on which the safety layer's QP "
+                            "failed and the one-constraint projection was executed instead"),
     "nan_rate": ("non-finite episodes", "%", "share of episodes in which the physics produced a NaN or inf"),
 }
 TERMS = {
