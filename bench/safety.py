@@ -71,7 +71,7 @@ def accuracy(scenario: str, n_layouts: int, sigma: float, every: int, seed: int 
             pred = r0 + J @ (a - a0).reshape(-1)
             now = jnp.abs(pair_linking(es.rod.x))
             real = jnp.abs(pair_linking(P.step(env.p, es.rod, a, es.layout.obstacles, es.layout.workspace)[0].x))
-            return pred - now, real - now
+            return pred - now, real - now, r0
 
         ks = jax.random.split(jax.random.PRNGKey(seed), n)
         f = jax.jit(jax.vmap(one))
@@ -79,10 +79,10 @@ def accuracy(scenario: str, n_layouts: int, sigma: float, every: int, seed: int 
         jax.block_until_ready(f(states, ks))
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        pred, real = jax.block_until_ready(f(states, ks))
+        pred, real, r0 = jax.block_until_ready(f(states, ks))
         per = (time.perf_counter() - t0) / n
         pred, real = np.asarray(pred), np.asarray(real)
-        i = np.argmax(np.abs(pred + 0), axis=1)                       # the tp constraint's pair
+        i = np.argmax(np.asarray(r0), axis=1)          # the tp constraint's pair: largest predicted |Lk| at a0
         top_p, top_r = pred[np.arange(n), i], real[np.arange(n), i]
         moving = np.abs(real) > 1e-4
         row = {"lookahead_contact": contact, "states": int(n), "sigma": sigma,
