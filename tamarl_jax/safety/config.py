@@ -67,18 +67,3 @@ class SafetyConfig:
         if self.mode == "off" and self.eval_monitor:
             return dataclasses.replace(self, mode="monitor")
         return self
-
-    @staticmethod
-    def from_dict(data) -> "SafetyConfig":
-        """SafetyConfig from a mapping (a YAML ``safety:`` section); unknown fields are refused."""
-        if data is None:
-            return SafetyConfig()
-        if isinstance(data, SafetyConfig):
-            return data
-        if not isinstance(data, dict):
-            raise SafetyConfigError(f"safety must be a mapping, got {type(data).__name__}")
-        names = {f.name for f in dataclasses.fields(SafetyConfig)}
-        for k in data:
-            if k not in names:
-                raise SafetyConfigError(f"unknown field safety.{k}; allowed: {sorted(names)}")
-        return SafetyConfig(**data)

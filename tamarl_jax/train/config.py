@@ -107,7 +107,7 @@ def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, upd
     try:
         if "safety" in mappo:
             raise TrainConfigError("mappo.safety is set at the top level (safety:)")
-        safety = SafetyConfig.from_dict(data.get("safety"))
+        safety = SafetyConfig(**_fields("safety", data.get("safety"), SafetyConfig))
         mcfg = MAPPOConfig.for_algo(algo, scenario=data.get("scenario", "simple"), env_overrides=env, safety=safety,
                                     **mappo)
         rcfg = RunConfig(**run).validate()
