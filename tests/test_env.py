@@ -183,17 +183,36 @@ def test_random_scheduler_actions_never_violate_c4_or_c5():
     assert float(final.metrics["scheduler_rejected"]) > 0
 
 
-def test_wrapping_two_arms_raises_an_entanglement_event():
-    env = make_env("simple", n_arms=2, n_targets=1, mount_spacing=0.1, obstacles={"count": 0})
+def _two_arm_env(**kw):
+    return make_env("simple", n_arms=2, n_targets=1, mount_spacing=0.1, obstacles={"count": 0}, **kw)
 
-    def record(s, s2):
-        return s2.metrics
 
-    # one turn per 10 s: the arms' commanded motion is rate limited to about 0.1 m/s at the tips
-    policy = wrap_policy(env, period_steps=200)
-    swing_policy = wrap_policy(env, period_steps=200, swing=True)
-    _, wrap = rollout_fn(env, lambda s: policy(s.pipeline_state), 300, record)(jax.random.PRNGKey(0))
-    _, swing = rollout_fn(env, lambda s: swing_policy(s.pipeline_state), 300, record)(jax.random.PRNGKey(0))
+@pytest.fixture(scope="module")
+def wrap_runs():
+    """(blind env, records of the wrap and of the swing motion): 300 control steps of two arms 10
+    cm apart driven to wind around each other (one turn per 10 s: the commanded motion is rate
+    limited to about 0.1 m/s at the tips) or to swing without winding, on the environment with
+    topology neither observed nor rewarded (the dynamics and topology metrics are those of the
+    default one: the policy reads the rod state, not the observation). One program: the two
+    motions are a vmapped flag."""
+    blind = _two_arm_env(topology={"aware": False, "reward": False})
+    wrap, swing = wrap_policy(blind, period_steps=200), wrap_policy(blind, period_steps=200, swing=True)
+
+    def run(swinging):
+        def body(s, _):
+            ps = s.pipeline_state
+            s2 = blind.step(s, jnp.where(swinging, swing(ps), wrap(ps)))
+            return s2, (s2.metrics, s2.info["arm_rewards"], s2.info["arm_rewards_eval"])
+
+        return jax.lax.scan(body, blind.reset(jax.random.PRNGKey(0)), None, 300)[1]
+
+    rec = jax.device_get(jax.jit(jax.vmap(run))(jnp.array([False, True])))
+    return blind, jax.tree.map(lambda x: x[0], rec), jax.tree.map(lambda x: x[1], rec)
+
+
+def test_wrapping_two_arms_raises_an_entanglement_event(wrap_runs):
+    _, (wrap, _, _), (swing, _, _) = wrap_runs
+    env = _two_arm_env()
     assert float(np.max(wrap["max_abs_lk"])) > 0.5  # past the entanglement threshold
     assert float(wrap["episode_entangle_events"][-1]) >= 1 and float(wrap["episode_entangled"][-1]) == 1.0
     assert float(wrap["episode_entangled_steps"][-1]) == float(np.sum(wrap["entangled"]))
@@ -202,46 +221,27 @@ def test_wrapping_two_arms_raises_an_entanglement_event():
     assert float(np.min(wrap["min_arm_gap"])) > -0.05 * env.p.radius
 
 
-def test_topology_flags_change_observations_and_training_reward():
-    aware = make_env("simple", n_arms=2, n_targets=1, mount_spacing=0.1, obstacles={"count": 0})
-    blind = make_env("simple", n_arms=2, n_targets=1, mount_spacing=0.1, obstacles={"count": 0},
-                     topology={"aware": False, "reward": False})
+def test_topology_flags_change_observations_and_training_reward(wrap_runs):
+    blind, (metrics, arm, arm_eval), _ = wrap_runs
+    aware = _two_arm_env()
     assert aware.observation_size == blind.observation_size + aware.n_arms + 6
     assert aware.global_state_size > blind.global_state_size
-
-    def record(s, s2):
-        return s2.info["arm_rewards"], s2.info["arm_rewards_eval"], s2.metrics["r_topo_local"]
-
     for env in (aware, blind):
         s = env.reset(jax.random.PRNGKey(0))
         assert s.obs.shape == (env.n_arms, env.observation_size)
         assert s.info["global_state"].shape == (env.global_state_size,)
-    wrap = wrap_policy(blind, period_steps=200)  # winds past the penalty's dead zone within 300 steps
-    _, (arm, arm_eval, topo_local) = rollout_fn(blind, lambda s: wrap(s.pipeline_state), 300, record)(jax.random.PRNGKey(0))
+    # the wrap winds past the penalty's dead zone within 300 steps: the blind env trains without it
+    topo_local = np.asarray(metrics["r_topo_local"])
     gap = np.asarray(arm_eval).mean(-1) - np.asarray(arm).mean(-1)
-    np.testing.assert_allclose(gap, -blind.cfg.reward.topo_local * np.asarray(topo_local), rtol=1e-4, atol=1e-5)
-    assert np.max(np.asarray(topo_local)) > 0
+    np.testing.assert_allclose(gap, -blind.cfg.reward.topo_local * topo_local, rtol=1e-4, atol=1e-5)
+    assert np.max(topo_local) > 0
 
 
-def test_auto_reset_draws_a_new_layout_and_keeps_episode_metrics():
-    env = AutoResetWrapper(make_env("simple", schedule={"control_steps": 1, "time_window": 3}))
-    s = env.reset(jax.random.PRNGKey(0))
-    step = jax.jit(env.step)
-    first = np.asarray(s.pipeline_state.layout.targets)
-    zeros = jnp.zeros((env.n_arms, env.action_size))
-    for _ in range(3):
-        s = step(s, zeros)
-    assert float(s.done) == 1.0 and float(s.info["episode_done"]) == 1.0
-    assert int(s.pipeline_state.t) == 0 and not np.allclose(np.asarray(s.pipeline_state.layout.targets), first)
-    assert float(s.info["episode_metrics"]["completion_rate"]) == float(s.metrics["completion_rate"])
-    obs, rew, dones = multi_agent_view(s)
-    assert set(obs) == {f"arm_{j}" for j in range(env.n_arms)} and bool(dones["__all__"])
-
-
-def test_batched_auto_reset_matches_the_per_env_one():
-    """AutoResetWrapper outside the batch (fresh episodes computed only when some env is done)
-    gives the same states as the per-env wrapper under vmap, with episodes ending on different
-    steps."""
+def test_auto_reset_draws_a_new_layout_keeps_episode_metrics_and_batches_like_the_per_env_one():
+    """An env whose window ends restarts (t = 0) on a new layout and keeps the ended episode's
+    metrics; AutoResetWrapper outside the batch (fresh episodes computed only when some env is
+    done) gives the same states as the per-env wrapper under vmap, with episodes ending on
+    different steps."""
     env = make_env("simple", schedule={"control_steps": 1, "time_window": 3})
     outer = AutoResetWrapper(VmapWrapper(env))
     inner = VmapWrapper(AutoResetWrapper(env))
@@ -252,10 +252,19 @@ def test_batched_auto_reset_matches_the_per_env_one():
     a = jnp.zeros((3, env.n_arms, env.action_size))
     so, si = s, s
     step_o, step_i = jax.jit(outer.step), jax.jit(inner.step)
+    first = np.asarray(s.pipeline_state.layout.targets[0])
     dones = []
-    for _ in range(4):
+    for i in range(4):
         so, si = step_o(so, a), step_i(si, a)
         dones.append(np.asarray(so.done))
+        if i == 2:  # env 0 started at t = 0 of a 3-schedule-step window: it has just ended
+            s0 = jax.tree.map(lambda x: x[0], so)
+            assert float(s0.done) == 1.0 and float(s0.info["episode_done"]) == 1.0
+            assert int(s0.pipeline_state.t) == 0
+            assert not np.allclose(np.asarray(s0.pipeline_state.layout.targets), first)
+            assert float(s0.info["episode_metrics"]["completion_rate"]) == float(s0.metrics["completion_rate"])
+            obs, rew, ds = multi_agent_view(s0)
+            assert set(obs) == {f"arm_{j}" for j in range(env.n_arms)} and bool(ds["__all__"])
         for x, y in zip(jax.tree.leaves((so.pipeline_state, so.obs, so.info)), jax.tree.leaves((si.pipeline_state, si.obs, si.info))):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     dones = np.array(dones)
