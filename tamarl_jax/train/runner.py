@@ -77,6 +77,14 @@ def evaluator(mcfg: MAPPOConfig, n_episodes: int, seed: int, trajectory: bool = 
     return _EVALUATORS[k]
 
 
+def place(state):
+    """``state`` committed to the default device. A restored checkpoint's arrays are committed and
+    a fresh state's are not; jit compiles a program once per placement, so a run that resumes in
+    the same process (or trains fresh and then restores) would compile every program twice.
+    Placing both the same way shares the programs."""
+    return jax.device_put(state, jax.devices()[0])
+
+
 def seed_keys(rcfg: RunConfig) -> jax.Array:
     base = jax.random.PRNGKey(rcfg.seed)
     return jax.numpy.stack([jax.random.fold_in(base, i) for i in range(rcfg.seeds)])
@@ -175,12 +183,13 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
             raise TrainConfigError(f"--resume: the checkpoint in {ck_dir} was made with a different config "
                                    f"(algo/env/mappo other than num_updates, or seeds); use a fresh --out")
         state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step)
+        state = place(state)
         history, evals, wall_before = meta["history"], meta["evals"], meta["wall_s"]
         log(f"resumed from update {step}")
     else:
         log(f"initialising {rcfg.seeds} seeds x {mcfg.num_envs} environments of {mcfg.scenario} "
             f"(the first call compiles the resets) ...")
-        state = b.init(keys)
+        state = place(b.init(keys))
     tb = None
     if rcfg.tensorboard:
         from tamarl_jax.train.tblog import TensorBoardLog
@@ -341,6 +350,7 @@ def evaluate_checkpoint(directory: str, episodes: int | None = None, seed: int |
     mcfg, rcfg = from_dict(meta["config"])
     b = build(mcfg)
     state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, seed_keys(rcfg)), step)
+    state = place(state)
     n = episodes or rcfg.eval_episodes
     s = rcfg.eval_seed if seed is None else seed
     log(f"checkpoint of update {step} in {ck_dir}; " + _eval_notice(mcfg, n, s, rcfg.seeds))
