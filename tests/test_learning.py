@@ -9,7 +9,6 @@ import jax
 import numpy as np
 
 from tamarl_jax.train import build, load_config
-from tamarl_jax.train.evaluate import evaluate_scripted
 from tamarl_jax.train.runner import evaluator, seed_keys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -18,9 +17,10 @@ TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 # train_tiny.yaml (2 arms, 1 target, no obstacles) with one control step per schedule
 # step, so a process needs its tip held for 6, 6 and 1 control steps, and a 120-step (6 s)
 # window; 1 seed x 32 envs x 16 steps per update, minibatch 256, lr 1e-3. The uniform random
-# policy completes 0 % on the 16 evaluation layouts. The trained policies' completion depends on
-# the compiled program's rounding (training amplifies it), so the test takes the mean of the
-# deterministic and stochastic policies. Measured (2-core CPU, JAX 0.10.2), deterministic /
+# policy completes 0 % on the 16 evaluation layouts, and so does the untrained policy, which the
+# test evaluates as its random baseline (the same compiled evaluation as the trained one). The
+# trained policies' completion depends on the compiled program's rounding (training amplifies
+# it), so the test takes the mean of the deterministic and stochastic policies. Measured (2-core CPU, JAX 0.10.2), deterministic /
 # stochastic: 39.6 / 37.5 % with the suite's XLA flags (tests/conftest.py), 22.9 / 31.2 % at
 # full optimisation, 8.3 / 18.8 % with the chunk alone at full optimisation; the mean is
 # >= 13.5 % in all three, and 0 with no learning (lr 1e-12).
@@ -34,13 +34,15 @@ def test_short_training_beats_a_random_policy():
                                lr=1e-3, epochs=4, hidden=(64, 64))
     rcfg = dataclasses.replace(rcfg, seeds=1)
     built = build(mcfg)
-    env = built.trainer.env
-    n, a = env.n_arms, env.action_size
-    uniform = lambda s: jax.random.uniform(jax.random.fold_in(s.key, s.t), (n, a), minval=-1.0, maxval=1.0)
-    random_completion = float(np.mean(evaluate_scripted(env, uniform, 16, 12345)["completion_rate"]))
-    state, _ = built.chunk(UPDATES)(built.init(seed_keys(rcfg)))
-    det, sto, _ = evaluator(mcfg, 16, 12345)(state.params)
+    evaluate = evaluator(mcfg, 16, 12345)
+    state = built.init(seed_keys(rcfg))
+    # the untrained policy: a random one (its stochastic policy samples actions around tanh(0))
+    _, sto0, _ = evaluate(state.params)
+    random_completion = float(np.mean(sto0["completion_rate"]))
+    state, _ = built.chunk(UPDATES)(state)
+    det, sto, _ = evaluate(state.params)
     trained = float(np.mean(det["completion_rate"])), float(np.mean(sto["completion_rate"]))
-    print(f"trained completion: deterministic {trained[0]:.4f}, stochastic {trained[1]:.4f}")
+    print(f"completion: untrained stochastic {random_completion:.4f}; trained deterministic {trained[0]:.4f}, "
+          f"stochastic {trained[1]:.4f}")
     assert random_completion == 0.0
     assert np.mean(trained) >= 0.10, trained
