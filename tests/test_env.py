@@ -127,16 +127,21 @@ def test_same_seed_same_rollout_and_vmapped_envs_independent(simple):
     def policy_for(seed):
         return lambda s: jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(seed), s.pipeline_state.t), (n, a), minval=-1, maxval=1)
 
-    def record(s, s2):
-        return s2.obs
+    # the unbatched step as conftest's ``simple_reach_states`` compiles it (one program in the
+    # suite's shared XLA cache)
+    one_step = jax.jit(simple.step)
 
-    run_a = rollout_fn(simple, policy_for(1), 12, record)
+    def run_a(key):
+        s, obs = simple.reset(key), []
+        for _ in range(12):
+            s = one_step(s, policy_for(1)(s))
+            obs.append(np.asarray(s.obs))
+        return np.stack(obs)
+
     k0, k1 = jax.random.PRNGKey(0), jax.random.PRNGKey(1)
-    _, obs0 = run_a(k0)
-    _, obs0b = run_a(k0)
-    np.testing.assert_array_equal(np.asarray(obs0), np.asarray(obs0b))
-    _, obs1 = run_a(k1)
-    assert not np.allclose(np.asarray(obs0), np.asarray(obs1))
+    obs0 = run_a(k0)
+    np.testing.assert_array_equal(obs0, run_a(k0))
+    assert not np.allclose(obs0, run_a(k1))
     venv = VmapWrapper(simple)
     keys = jnp.stack([k0, k1])
     step = jax.jit(venv.step)
