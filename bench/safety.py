@@ -13,12 +13,13 @@
 3. The blind scripted controller (``reach``) on the fixed evaluation layouts of a scenario:
    entanglement, completion, idle and intervention rate, off / monitor / active.
 
-Run: ``python bench/safety.py [--scenario simple] [--episodes 64] [--parts accuracy,wrap,reach] [--out f.json]``.
+Run: ``python bench/safety.py [--scenario simple] [--episodes 64] [--parts accuracy,wrap,reach] [--modes "off;monitor;tp;pairs,tau=0.3"] [--out f.json]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -37,8 +38,29 @@ from tamarl_jax.safety import SafetyConfig, make_layer  # noqa: E402
 from tamarl_jax.safety.risk import linearise, lookahead_params, pair_linking  # noqa: E402
 from tamarl_jax.train.evaluate import evaluate_scripted, summarize  # noqa: E402
 
-MODES = (("off", {}), ("monitor", {"mode": "monitor"}), ("active tp", {"mode": "active"}),
-         ("active pairs", {"mode": "active", "constraint": "pairs"}))
+MODES = "off;monitor;tp;pairs"
+
+
+def parse_modes(spec: str) -> list[tuple[str, dict]]:
+    """``--modes`` -> [(label, SafetyConfig kwargs)]: entries separated by ";", each "off",
+    "monitor" or an active constraint ("tp" / "pairs") followed by ",field=value" overrides of
+    SafetyConfig, e.g. "off;pairs,tau=0.3,horizon=2"."""
+    types = {f.name: f.type for f in dataclasses.fields(SafetyConfig)}
+    out = []
+    for entry in filter(None, (e.strip() for e in spec.split(";"))):
+        head, *rest = entry.split(",")
+        kw = {"off": {}, "monitor": {"mode": "monitor"}}.get(head)
+        if kw is None:
+            if head not in ("tp", "pairs"):
+                raise SystemExit(f"--modes: an entry starts with off, monitor, tp or pairs, got {head!r}")
+            kw = {"mode": "active", "constraint": head}
+        for item in rest:
+            k, _, v = item.partition("=")
+            if k not in types:
+                raise SystemExit(f"--modes: {k!r} is not a SafetyConfig field ({sorted(types)})")
+            kw[k] = {"float": float, "int": int, "bool": lambda x: x.lower() in ("1", "true", "on")}.get(types[k], str)(v)
+        out.append((entry if head in ("off", "monitor") else "active " + entry, kw))
+    return out
 
 
 def spearman(x, y) -> float:
@@ -100,11 +122,11 @@ def accuracy(scenario: str, n_layouts: int, sigma: float, every: int, seed: int 
     return rows
 
 
-def wrap(steps: int = 300) -> list[dict]:
+def wrap(modes, steps: int = 300) -> list[dict]:
     env = make_env("simple", n_arms=2, n_targets=1, mount_spacing=0.1, obstacles={"count": 0})
     pol = wrap_policy(env, period_steps=200)
     rows = []
-    for label, kw in MODES:
+    for label, kw in modes:
         layer = make_layer(env, SafetyConfig(**kw))
 
         def body(s, _):
@@ -127,11 +149,11 @@ def wrap(steps: int = 300) -> list[dict]:
     return rows
 
 
-def reach(scenario: str, episodes: int, seed: int = 12345) -> list[dict]:
+def reach(modes, scenario: str, episodes: int, seed: int = 12345) -> list[dict]:
     env = make_env(scenario)
     pol = reach_policy(env)
     rows = []
-    for label, kw in MODES:
+    for label, kw in modes:
         t0 = time.perf_counter()
         s = summarize(evaluate_scripted(env, pol, episodes, seed, SafetyConfig(**kw)))
         row = {"mode": label, **{k: v[0] for k, v in s.items()}, "seconds": time.perf_counter() - t0}
@@ -150,22 +172,24 @@ def main(argv=None) -> dict:
     ap.add_argument("--parts", default="accuracy,wrap,reach")
     ap.add_argument("--accuracy-layouts", type=int, default=4)
     ap.add_argument("--sigma", type=float, default=0.3)
+    ap.add_argument("--modes", default=MODES, help="layer settings of the wrap and reach parts (see parse_modes)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     hw = hardware()
     print(f"# safety layer on {hw['device']} ({hw['backend']}), JAX {hw['jax']}, {hw['cpu_count']} CPU cores; "
           f"scenario {args.scenario}, {args.episodes} evaluation layouts")
     parts = args.parts.split(",")
+    modes = parse_modes(args.modes)
     out = {"hardware": hw, "scenario": args.scenario, "episodes": args.episodes}
     if "accuracy" in parts:
         print("# risk model: predicted vs realised change of |Lk| over one control step")
         out["accuracy"] = accuracy(args.scenario, args.accuracy_layouts, args.sigma, every=10)
     if "wrap" in parts:
         print("# wrap scenario (2 arms, 300 control steps)")
-        out["wrap"] = wrap()
+        out["wrap"] = wrap(modes)
     if "reach" in parts:
         print("# blind scripted controller")
-        out["reach"] = reach(args.scenario, args.episodes)
+        out["reach"] = reach(modes, args.scenario, args.episodes)
     write_json(args.out, out)
     return out
 

@@ -157,15 +157,14 @@ def test_risk_jacobian_matches_finite_differences_of_the_dynamics_float64():
     with jax.enable_x64(True):
         p0, rod, a, ob, ws = _two_arms(jnp.float64)
         p = lookahead_params(p0, True)            # contact on, as in the environment
-        both = jax.jit(lambda a: (linearise(p, rod, a, ob, ws, 1, 1.0), linearise_max(p, rod, a, ob, ws, 1, 1.0)))
-        (r0, J, lk0), (rm, gm, _) = both(a)
+        lin = jax.jit(lambda a: linearise(p, rod, a, ob, ws, 1, 1.0))
+        r0, J, lk0 = lin(a)
         assert abs(float(lk0[0])) > 1e-3
-        lk = jax.jit(lambda x: jnp.abs(pair_linking(predict_shapes(p, rod, x.reshape(a.shape), ob, ws, 1)))[0])
-        fd = _fd(lambda x: float(lk(jnp.asarray(x))), np.asarray(a).reshape(-1), 1e-6)
+        # the finite differences of the predicted |Lk| from the same compiled lookahead (its
+        # forward value), so that only the program under test is compiled
+        fd = _fd(lambda x: float(lin(jnp.asarray(x).reshape(a.shape))[0][0]), np.asarray(a).reshape(-1), 1e-6)
         np.testing.assert_allclose(np.asarray(J[0]), fd, rtol=1e-4, atol=1e-7 * np.abs(fd).max())
-        # one pair: the maximum is that pair
-        np.testing.assert_allclose(np.asarray(gm), np.asarray(J), rtol=1e-12)
-        assert float(rm[0]) == pytest.approx(float(r0[0]))
+        assert float(r0[0]) == pytest.approx(abs(float(lk0[0])), rel=1e-12)
 
 
 class _Env:
@@ -197,7 +196,12 @@ def two_arm_case():
     env = _Env(p)
     es = _State(rod, _Layout(ob, ws))
     # the arms are apart: the lookahead without contact is the same dynamics, and compiles faster
-    r0, J, _ = jax.jit(lambda a: linearise(lookahead_params(p, False), rod, a, ob, ws, 1, 1.0))(a)
+    pl = lookahead_params(p, False)
+    (r0, J, _), (rm, gm, _) = jax.jit(lambda a: (linearise(pl, rod, a, ob, ws, 1, 1.0),
+                                                 linearise_max(pl, rod, a, ob, ws, 1, 1.0)))(a)
+    # one pair: its risk and gradient are the maximum's
+    np.testing.assert_allclose(np.asarray(gm), np.asarray(J), rtol=1e-6, atol=1e-7 * float(jnp.abs(J).max()))
+    assert float(rm[0]) == pytest.approx(float(r0[0]), rel=1e-6)
     # the largest decrease of the linearised |Lk| the box allows
     reach = float(jnp.sum(jnp.abs(J[0]) * jnp.where(J[0] > 0, a.reshape(-1) + 1.0, 1.0 - a.reshape(-1))))
     return env, es, a, float(r0[0]), reach
@@ -211,39 +215,49 @@ def test_active_layer_meets_the_linearised_bound_monitor_changes_nothing_and_vma
     # a QP whose interior-point iteration failed: counted, and the closed form stands in
     nan_qp = lambda a0, *_: Projection(action=jnp.full_like(a0, jnp.nan), multiplier=jnp.zeros(1, a0.dtype),
                                        violation=jnp.zeros((), a0.dtype))
-    failing = make_layer(env, SafetyConfig(mode="active", constraint="pairs", tau=tau, lookahead_contact=False), qp=nan_qp)
-    layers = {}
-    for c in ("tp", "pairs"):
-        kw = dict(constraint=c, lookahead_contact=False)
-        layers[c] = (make_layer(env, SafetyConfig(mode="active", tau=tau, **kw)),
-                     make_layer(env, SafetyConfig(mode="monitor", tau=tau, **kw)),
-                     make_layer(env, SafetyConfig(mode="active", tau=2.0 * r0 + 0.1, **kw)))
+    mk = lambda **kw: make_layer(env, SafetyConfig(**{"mode": "active", "tau": tau, "lookahead_contact": False, **kw}))
+    # the barrier condition's bound r(s) + gamma (tau - r(s)) with the pair's current risk r(s)
+    r_now = float(jnp.abs(pair_linking(es.rod.x))[0])
+    gamma = 0.5
+    layers = {"tp": mk(), "pairs": mk(constraint="pairs"), "monitor": mk(mode="monitor"),
+              "loose": mk(constraint="pairs", tau=2.0 * r0 + 0.1),
+              "barrier": mk(barrier_rate=gamma, tau=r_now + (tau - r_now) / gamma)}
+    layers["failing"] = make_layer(env, SafetyConfig(mode="active", constraint="pairs", tau=tau, lookahead_contact=False),
+                                   qp=nan_qp)
     batch_a = a[None] * jnp.asarray([1.0, 0.0])[:, None, None]
     batch_s = jax.tree.map(lambda x: jnp.broadcast_to(x, (2,) + x.shape), es)
 
     def run(a, es, batch_a, batch_s):
         # one program for every layer (they share the lookahead), and the "tp" layer vmapped
-        return ({c: tuple(f(a, es) for f in fs) for c, fs in layers.items()}, jax.vmap(layers["tp"][0])(batch_a, batch_s),
-                failing(a, es))
+        return {k: f(a, es) for k, f in layers.items()}, jax.vmap(layers["tp"])(batch_a, batch_s)
 
-    out, (a_vm, info_vm), (a_fail, info_fail) = jax.jit(run)(a, es, batch_a, batch_s)
-    assert bool(info_fail.fallback) and not bool(out["pairs"][0][1].fallback)
-    np.testing.assert_allclose(np.asarray(a_fail), np.asarray(out["tp"][0][0]), atol=1e-6)  # one pair: = tp
-    for c, ((a_act, info), (a_mon, info_m), (a_l, info_l)) in out.items():
-        np.testing.assert_array_equal(np.asarray(a_mon), np.asarray(a))     # monitor: a no-op
+    out, (a_vm, info_vm) = jax.jit(run)(a, es, batch_a, batch_s)
+    assert bool(out["failing"][1].fallback) and not bool(out["pairs"][1].fallback)
+    np.testing.assert_allclose(np.asarray(out["failing"][0]), np.asarray(out["tp"][0]), atol=1e-6)  # one pair: = tp
+    # the barrier's bound is tau here: the same projection as the plain "tp" layer
+    np.testing.assert_allclose(np.asarray(out["barrier"][0]), np.asarray(out["tp"][0]), atol=2e-5)
+    for c in ("tp", "pairs", "barrier"):
+        a_act, info = out[c]
         assert float(info.risk) == pytest.approx(r0, rel=1e-4), c
         assert float(info.risk_projected) <= tau + 1e-4 and float(info.violation) <= 1e-4, c
         assert np.all(np.abs(np.asarray(a_act)) <= 1.0)
-        assert bool(np.all(info.moved)) and bool(np.all(info_m.moved))      # both arms take part
-        np.testing.assert_allclose(np.asarray(info_m.correction), np.asarray(info.correction), rtol=1e-3)
+        assert bool(np.all(info.moved)), c                                 # both arms take part
         # the executed step is safer than the proposal's
-        lk = pair_linking(predict_shapes(lookahead_params(env.p, False), es.rod, a_act, es.layout.obstacles, es.layout.workspace, 1))
+        lk = pair_linking(predict_shapes(lookahead_params(env.p, False), es.rod, a_act, es.layout.obstacles,
+                                         es.layout.workspace, 1))
         assert float(jnp.max(jnp.abs(lk))) < r0, c
-        # a bound above the prediction: the action passes unchanged
-        np.testing.assert_allclose(np.asarray(a_l), np.asarray(a), atol=1e-5)
-        assert not bool(np.any(info_l.moved)), c
+    np.testing.assert_allclose(np.asarray(out["pairs"][0]), np.asarray(out["tp"][0]), atol=2e-4)  # one pair
+    # monitor: a no-op that reports the active layer's intervention
+    a_mon, info_m = out["monitor"]
+    np.testing.assert_array_equal(np.asarray(a_mon), np.asarray(a))
+    assert bool(np.all(info_m.moved))
+    np.testing.assert_allclose(np.asarray(info_m.correction), np.asarray(out["tp"][1].correction), rtol=1e-3)
+    # a bound above the prediction: the action passes unchanged
+    a_l, info_l = out["loose"]
+    np.testing.assert_allclose(np.asarray(a_l), np.asarray(a), atol=1e-5)
+    assert not bool(np.any(info_l.moved))
     # vmapped over two environments = one at a time; the zero action is inside the bound
-    np.testing.assert_allclose(np.asarray(a_vm[0]), np.asarray(out["tp"][0][0]), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(a_vm[0]), np.asarray(out["tp"][0]), atol=1e-5)
     np.testing.assert_array_equal(np.asarray(a_vm[1]), np.zeros_like(np.asarray(a)))
     assert bool(np.all(info_vm.moved[0])) and not bool(np.any(info_vm.moved[1]))
 
@@ -262,6 +276,8 @@ def test_off_mode_passes_actions_through():
     ("constraint", "all", "safety.constraint must be one of ['tp', 'pairs']"),
     ("epsilon", 1.5, "safety.epsilon must be a number in [0, 1)"),
     ("horizon", 0, "safety.horizon must be an integer in [1, 8]"),
+    ("barrier_rate", 0.0, "safety.barrier_rate must be a number in (0, 1]"),
+    ("barrier_rate", 1.5, "safety.barrier_rate must be a number in (0, 1]"),
 ])
 def test_bad_safety_configs_are_refused(field, value, match):
     with pytest.raises(SafetyConfigError, match=match.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[").replace("]", r"\]")):

@@ -26,6 +26,11 @@ class SafetyConfig:
     with a1 = 1 a linking number), in (0, 10). epsilon: an agent-step counts as an intervention
     when the layer moves that arm's action by more than epsilon (max-norm, action units), in
     [0, 1). horizon: control steps of the lookahead that predicts s' (the action held), 1 to 8.
+    barrier_rate: gamma of the discrete-time control-barrier condition h(s') >= (1 - gamma) h(s)
+    on h = tau - r per pair, i.e. the bound on the predicted risk is r(s) + gamma (tau - r(s))
+    with r(s) the pair's current a1 |Lk|: a pair may approach tau by at most the fraction gamma
+    of its remaining margin per step (and must recede by that fraction of its excess when above
+    tau); gamma = 1 is the plain bound r(s') <= tau. In (0, 1].
     lookahead_contact: the lookahead includes arm and obstacle contact (as the environment
     does) or not (cheaper, arms pass through each other in the prediction). eval_monitor: with
     mode "off", evaluations still run the layer in monitor mode, so that every evaluation reports
@@ -37,6 +42,7 @@ class SafetyConfig:
     tau: float = 0.35
     epsilon: float = 1e-3
     horizon: int = 1
+    barrier_rate: float = 1.0
     lookahead_contact: bool = True
     eval_monitor: bool = True
 
@@ -54,6 +60,7 @@ class SafetyConfig:
         need(num(self.epsilon) and 0 <= self.epsilon < 1, "epsilon", "a number in [0, 1)")
         need(isinstance(self.horizon, int) and not isinstance(self.horizon, bool) and 1 <= self.horizon <= 8,
              "horizon", "an integer in [1, 8]")
+        need(num(self.barrier_rate) and 0 < self.barrier_rate <= 1, "barrier_rate", "a number in (0, 1]")
         need(isinstance(self.lookahead_contact, bool), "lookahead_contact", "true or false")
         need(isinstance(self.eval_monitor, bool), "eval_monitor", "true or false")
 

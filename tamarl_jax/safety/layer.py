@@ -4,8 +4,11 @@ For one environment state s and a proposed joint action a0 (N, A) in [-1, 1]:
 
 1. the risk model (``safety.risk``) predicts r(a0), the pair risks a1 |Lk_jk| after the next
    ``horizon`` control steps, and their Jacobian J = dr/da, through the rod dynamics;
-2. the action is projected onto {-1 <= a <= 1, r(a0) + J (a - a0) <= tau} (``safety.project``:
-   closed form for the single "tp" constraint, a QP for "pairs");
+2. the action is projected onto {-1 <= a <= 1, r(a0) + J (a - a0) <= b} (``safety.project``:
+   closed form for the single "tp" constraint, a QP for "pairs"), with the bound
+   b = r(s) + gamma (tau - r(s)) of the discrete-time control-barrier condition on
+   h = tau - r, where r(s) is the pair's current risk and gamma ``barrier_rate`` (gamma = 1: b =
+   tau);
 3. in "active" mode the projected action is returned, in "monitor" mode a0 is, and
    ``SafetyInfo`` records per arm whether it was (or would have been) moved by more than
    epsilon and by how much.
@@ -23,7 +26,7 @@ from flax import struct
 
 from tamarl_jax.safety.config import SafetyConfig
 from tamarl_jax.safety.project import Projection, project_halfspace, project_qp
-from tamarl_jax.safety.risk import linearise, linearise_max, lookahead_params
+from tamarl_jax.safety.risk import linearise, linearise_max, lookahead_params, pair_linking
 
 
 @struct.dataclass
@@ -33,7 +36,7 @@ class SafetyInfo:
     moved (N,) bool: the arm's action was (active) or would have been (monitor) changed by more
     than epsilon in max-norm. correction (N,) [action units]: Euclidean norm of that change per
     arm. risk (): the largest predicted pair risk a1 |Lk| at the proposal. risk_projected (): its
-    linearised value at the projected action. violation (): the linearised excess over tau left
+    linearised value at the projected action. violation (): the linearised excess over the bound left
     after projecting (> 0 only when the box cannot satisfy the constraint). fallback () bool: the
     QP of "pairs" returned a non-finite action (its interior-point iteration failed) and the
     closed-form projection of the largest pair was used instead.
@@ -72,7 +75,16 @@ def make_layer(env, cfg: SafetyConfig, qp=project_qp):
     n, a_size = env.n_arms, env.action_size
     a1 = float(env.topo_cfg.a1)
     p = lookahead_params(env.p, cfg.lookahead_contact)
-    tau = float(cfg.tau)
+    tau, gamma = float(cfg.tau), float(cfg.barrier_rate)
+
+    def bound(x, rows):
+        """The bound b (P,) of each constraint row: tau, or with gamma < 1 the barrier condition's
+        r(s) + gamma (tau - r(s)) from the pairs' current risk r(s) = a1 |Lk(x)| (``rows``: the
+        pair index of each row)."""
+        if gamma == 1.0:
+            return jnp.full(rows.shape, tau, x.dtype)
+        r_now = a1 * jnp.abs(pair_linking(x))[rows]
+        return r_now + gamma * (tau - r_now)
 
     def layer(action: jax.Array, es):
         chex.assert_shape(action, (n, a_size))
@@ -84,21 +96,24 @@ def make_layer(env, cfg: SafetyConfig, qp=project_qp):
         flat = a0.reshape(-1)
         lo, hi = -jnp.ones_like(flat), jnp.ones_like(flat)
         if cfg.constraint == "tp":
-            r0, J, _ = linearise_max(p, es.rod, a0, ob, ws, cfg.horizon, a1)
+            r0, J, lk0 = linearise_max(p, es.rod, a0, ob, ws, cfg.horizon, a1)
+            rows = jnp.argmax(jnp.abs(lk0))[None]
         else:
-            r0, J, _ = linearise(p, es.rod, a0, ob, ws, cfg.horizon, a1)
+            r0, J, lk0 = linearise(p, es.rod, a0, ob, ws, cfg.horizon, a1)
+            rows = jnp.arange(lk0.shape[0])
         r0, J = jax.lax.stop_gradient(r0), jax.lax.stop_gradient(J)
+        b = jax.lax.stop_gradient(bound(es.rod.x, rows))
         a_in = action.reshape(-1).astype(dtype)
         fallback = jnp.zeros((), bool)
         if cfg.constraint == "tp":
-            proj = project_halfspace(a_in, J[0], r0[0], jnp.asarray(tau, dtype), lo, hi)
+            proj = project_halfspace(a_in, J[0], r0[0], b[0], lo, hi)
         else:
-            proj = qp(a_in, J, r0, jnp.full(r0.shape, tau, dtype), lo, hi)
+            proj = qp(a_in, J, r0, b, lo, hi)
             # an interior-point failure (non-finite iterate) is counted and replaced by the exact
             # projection for the largest pair, never executed
             fallback = ~jnp.all(jnp.isfinite(proj.action)) | ~jnp.isfinite(proj.violation)
             i = jnp.argmax(r0)
-            one = project_halfspace(a_in, J[i], r0[i], jnp.asarray(tau, dtype), lo, hi)
+            one = project_halfspace(a_in, J[i], r0[i], b[i], lo, hi)
             proj = Projection(
                 action=jnp.where(fallback, one.action, proj.action),
                 multiplier=jnp.where(fallback, 0.0, proj.multiplier),
