@@ -3,7 +3,11 @@
 For each scenario, algorithm and number of seeds trained together under vmap, compiles one
 chunk of ``--updates`` updates, runs it once to warm up and once timed, and reports env steps
 per second summed over seeds (seeds x num_envs x rollout_len x updates / wall), with the
-compile time. Runs unchanged on CPU or GPU.
+compile time. Runs unchanged on CPU or GPU. ``--devices 1,2,4`` splits the environment batch over
+that many devices (``train.sharding``; num_envs is the global batch) and prints each count's
+throughput against one device's, measured in the same process; on a CPU, host devices for this
+come from ``XLA_FLAGS=--xla_force_host_platform_device_count=K`` (they share the same cores, so
+this checks the sharded program, not a speed-up).
 
     python bench/train.py --scenarios simple,medium,complex --seeds 1,4,16 --num-envs 16 --updates 2 --out bench_train.json
 """
@@ -22,10 +26,11 @@ import jax
 
 from bench.common import csv_ints, hardware, write_json
 from tamarl_jax.algos import MAPPOConfig, make_train
+from tamarl_jax.train.sharding import make_mesh, replicated, state_shardings
 
 
 def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: int, updates: int, epochs: int,
-            minibatch: int = 0) -> dict:
+            minibatch: int = 0, devices: int = 1) -> dict:
     """Figures of one configuration; ``minibatch`` 0 keeps MAPPOConfig's default minibatch size
     (or the whole batch where that does not divide it)."""
     cfg = MAPPOConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
@@ -40,10 +45,14 @@ def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: in
         cfg = dataclasses.replace(cfg, minibatch_size=mb)
         tr = make_train(cfg)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    init = lambda k: jax.lax.map(tr.init, k)
+    mesh = make_mesh(devices, num_envs)
+    sh = state_shardings(jax.eval_shape(init, keys), mesh, num_envs)
     t0 = time.perf_counter()
-    state = jax.block_until_ready(jax.jit(lambda k: jax.lax.map(tr.init, k))(keys))
+    state = jax.block_until_ready(jax.jit(init, out_shardings=sh)(keys))
     init_s = time.perf_counter() - t0
-    chunk = jax.jit(jax.vmap(lambda s: tr.train_chunk(s, updates)))
+    chunk = jax.jit(jax.vmap(lambda s: tr.train_chunk(s, updates)), in_shardings=(sh,),
+                    out_shardings=(sh, replicated(mesh)))
     t0 = time.perf_counter()
     compiled = chunk.lower(state).compile()
     compile_s = time.perf_counter() - t0
@@ -52,7 +61,8 @@ def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: in
     state, metrics = jax.block_until_ready(compiled(state))
     wall = time.perf_counter() - t0
     steps = seeds * num_envs * rollout_len * updates
-    return {"scenario": scenario, "algo": algo, "seeds": seeds, "num_envs": num_envs, "rollout_len": rollout_len,
+    return {"scenario": scenario, "algo": algo, "seeds": seeds, "devices": devices, "num_envs": num_envs,
+            "rollout_len": rollout_len,
             "updates": updates, "epochs": epochs, "n_arms": n, "minibatch_size": cfg.minibatch_size,
             "agent_transitions_per_update": batch, "init_s": init_s, "compile_s": compile_s, "wall_s": wall,
             "env_steps": steps, "env_steps_per_s": steps / wall, "updates_per_s": seeds * updates / wall,
@@ -70,6 +80,7 @@ def main(argv=None) -> None:
     ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--minibatch-size", type=int, default=0,
                     help="minibatch size (0: MAPPOConfig's default; the simple config uses 1024)")
+    ap.add_argument("--devices", default="1", help="comma-separated device counts to split the env batch over")
     ap.add_argument("--out", help="write results JSON here")
     args = ap.parse_args(argv)
     hw = hardware()
@@ -78,18 +89,23 @@ def main(argv=None) -> None:
     for seeds in csv_ints(args.seeds):  # outermost, so a time-limited run covers every scenario and algo first
         for scenario in [s for s in args.scenarios.split(",") if s]:
             for algo in [a for a in args.algos.split(",") if a]:
-                r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs,
-                            args.minibatch_size)
-                rows.append(r)
-                print(f"{scenario:8s} {algo:9s} seeds {seeds:3d} envs {args.num_envs:4d} T {args.rollout_len:3d} "
-                      f"arms {r['n_arms']:2d} batch {r['agent_transitions_per_update']:6d} mb {r['minibatch_size']:5d}: "
-                      f"{r['env_steps_per_s']:10.1f} env steps/s  compile {r['compile_s']:6.1f}s  "
-                      f"wall {r['wall_s']:6.2f}s  finite {r['finite_loss']}", flush=True)
-    by = {(r["scenario"], r["seeds"], r["algo"]): r["env_steps_per_s"] for r in rows}
-    for (scenario, seeds, algo), v in by.items():  # TA-MAPPO against its MAPPO reference, same process
-        ref = by.get((scenario, seeds, "mappo"))
+                for dev in csv_ints(args.devices):
+                    r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs,
+                                args.minibatch_size, dev)
+                    rows.append(r)
+                    print(f"{scenario:8s} {algo:9s} seeds {seeds:3d} devices {dev:2d} envs {args.num_envs:4d} "
+                          f"T {args.rollout_len:3d} arms {r['n_arms']:2d} batch {r['agent_transitions_per_update']:6d} "
+                          f"mb {r['minibatch_size']:5d}: {r['env_steps_per_s']:10.1f} env steps/s  compile "
+                          f"{r['compile_s']:6.1f}s  wall {r['wall_s']:6.2f}s  finite {r['finite_loss']}", flush=True)
+    by = {(r["scenario"], r["seeds"], r["algo"], r["devices"]): r["env_steps_per_s"] for r in rows}
+    for (scenario, seeds, algo, dev), v in by.items():  # against the same process's references
+        ref = by.get((scenario, seeds, "mappo", dev))
         if algo == "ta_mappo" and ref:
-            print(f"{scenario:8s} seeds {seeds:3d}: ta_mappo / mappo env steps/s = {v / ref:.2f}")
+            print(f"{scenario:8s} seeds {seeds:3d} devices {dev:2d}: ta_mappo / mappo env steps/s = {v / ref:.2f}")
+        one = by.get((scenario, seeds, algo, 1))
+        if dev > 1 and one:
+            print(f"{scenario:8s} {algo:9s} seeds {seeds:3d}: {dev} devices / 1 device env steps/s = {v / one:.2f} "
+                  f"(linear: {dev})")
     write_json(args.out, {"hardware": hw, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
                           "args": vars(args), "results": rows})
 

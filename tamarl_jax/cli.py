@@ -48,6 +48,9 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--safety", choices=SAFETY_MODES,
                    help="override the config's safety-layer mode: off, monitor (record what the layer would "
                         "change) or active (execute the projected action)")
+    t.add_argument("--devices", type=_positive("--devices"),
+                   help="devices to split the environment batch over (sets run.devices; num_envs must be a "
+                        "multiple): one model trained on all of them, gradients averaged over the whole batch")
     e = sub.add_parser("eval", help="evaluate the latest checkpoint of a run, or a scripted baseline, on the fixed evaluation layouts")
     who = e.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", help="run directory, its checkpoints/ folder, or one step folder (checkpoints/80)")
@@ -79,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
             import dataclasses
 
             from tamarl_jax.train.runner import run_training
+            from tamarl_jax.train.sharding import init_distributed
+
+            init_distributed()
 
             mcfg, rcfg = load_config(args.config, algo=args.algo, seeds=args.seeds)
             if args.resume and args.force:
@@ -87,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
                 mcfg = dataclasses.replace(mcfg, safety=dataclasses.replace(mcfg.safety, mode=args.safety))
             if args.tensorboard:
                 rcfg = dataclasses.replace(rcfg, tensorboard=True)
+            if args.devices is not None:
+                rcfg = dataclasses.replace(rcfg, devices=args.devices)
             if args.time_budget is not None:
                 if not args.time_budget > 0:
                     raise TrainConfigError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")

@@ -5,7 +5,6 @@ observation or action path leaves it at the random policy's level)."""
 import dataclasses
 import os
 
-import jax
 import numpy as np
 
 from tamarl_jax.train import build, load_config

@@ -48,14 +48,20 @@ def restore_meta(directory: str, step: int | None = None) -> dict:
     return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
 
 
-def restore(directory: str, like: Any, step: int | None = None) -> tuple[Any, dict, int]:
+def restore(directory: str, like: Any, step: int | None = None, shardings: Any = None) -> tuple[Any, dict, int]:
     """(state, meta, step) of checkpoint ``step`` (default: the latest); ``like`` is a state
-    (or its ``jax.eval_shape``) giving the tree structure, shapes and dtypes."""
+    (or its ``jax.eval_shape``) giving the tree structure, shapes and dtypes; ``shardings`` (a
+    matching pytree of ``jax.sharding.Sharding``, e.g. ``train.sharding.state_shardings``) the
+    placement to restore into, whatever the device count the checkpoint was written with
+    (default: the first device)."""
     mgr = manager(directory)
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"no checkpoint in {directory}")
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), like)
+    if shardings is None:
+        one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        shardings = jax.tree.map(lambda _: one, like)
+    abstract = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), like, shardings)
     out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
                                                      meta=ocp.args.JsonRestore()))
     return out["state"], out["meta"], step

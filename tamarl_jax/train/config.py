@@ -29,7 +29,9 @@ class RunConfig:
     tensorboard: also write TensorBoard event files to ``<out>/tensorboard``. keep_checkpoints: checkpoints kept on disk.
     max_wall_s: wall-clock budget [s] of one invocation (initialisation and compilation included):
     no new chunk starts once it is spent; the run then evaluates, writes its results with the
-    number of updates done, and can be continued with ``--resume`` (0 = no budget)."""
+    number of updates done, and can be continued with ``--resume`` (0 = no budget). devices:
+    devices the environment batch is split over (``train.sharding``; mappo.num_envs must be a
+    multiple of it); a run may resume on another device count."""
 
     seeds: int = 2
     seed: int = 0
@@ -42,6 +44,7 @@ class RunConfig:
     keep_checkpoints: int = 2
     tensorboard: bool = False
     max_wall_s: float = 0.0
+    devices: int = 1
 
     def validate(self) -> "RunConfig":
         for f in dataclasses.fields(self):

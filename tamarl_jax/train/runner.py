@@ -15,6 +15,7 @@ import numpy as np
 
 from tamarl_jax.algos.mappo import SAFETY_KEYS, MAPPOConfig, Trainer, make_train
 from tamarl_jax.train import checkpoint as ckpt
+from tamarl_jax.train import sharding as shd
 from tamarl_jax.train import plots
 from tamarl_jax.train.progress import Progress, fmt_s
 from tamarl_jax.train.report import summary_lines
@@ -32,16 +33,40 @@ class Built:
     """Compiled-once functions of one config: init over a (S, 2) key batch (``lax.map`` over
     seeds: vmapping the initial resets over seeds of the obstacle scenarios does not finish on
     CPU, see docs/training.md) and chunks of n updates over a seed-batched state (``chunk(n)``,
-    vmapped over seeds, cached per n)."""
+    vmapped over seeds, cached per n and placement). With ``shardings`` (``train.sharding``:
+    the state's placement on a device mesh) init creates the state in that placement and the
+    chunk is compiled for it."""
 
     trainer: Trainer
     init: Callable
     chunks: dict
+    inits: dict = dataclasses.field(default_factory=dict)
 
-    def chunk(self, n: int) -> Callable:
-        if n not in self.chunks:
-            self.chunks[n] = jax.jit(jax.vmap(lambda ts: self.trainer.train_chunk(ts, n)))
-        return self.chunks[n]
+    def shardings(self, keys: jax.Array, devices: int = 1):
+        """The state's placement on a mesh of ``devices`` devices (env batch split, rest replicated)."""
+        n_envs = self.trainer.config.num_envs
+        return shd.state_shardings(jax.eval_shape(self.init, keys), shd.make_mesh(devices, n_envs), n_envs)
+
+    def init_on(self, shardings) -> Callable:
+        k = tuple(jax.tree.leaves(shardings))
+        if k not in self.inits:
+            tr = self.trainer
+            self.inits[k] = jax.jit(lambda keys: jax.lax.map(tr.init, keys), out_shardings=shardings)
+        return self.inits[k]
+
+    def chunk(self, n: int, shardings=None) -> Callable:
+        k = (n, None if shardings is None else tuple(jax.tree.leaves(shardings)))
+        if k not in self.chunks:
+            f = jax.vmap(lambda ts: self.trainer.train_chunk(ts, n))
+            if shardings is None:
+                self.chunks[k] = jax.jit(f)
+            else:
+                rep = shd.replicated(jax.tree.leaves(shardings)[0].mesh)
+                self.chunks[k] = jax.jit(f, in_shardings=(shardings,), out_shardings=(shardings, rep))
+        return self.chunks[k]
+
+    def compiled(self, n: int, shardings=None) -> bool:
+        return (n, None if shardings is None else tuple(jax.tree.leaves(shardings))) in self.chunks
 
 
 _BUILT: dict[str, Built] = {}
@@ -77,12 +102,10 @@ def evaluator(mcfg: MAPPOConfig, n_episodes: int, seed: int, trajectory: bool = 
     return _EVALUATORS[k]
 
 
-def place(state):
-    """``state`` committed to the default device. A restored checkpoint's arrays are committed and
-    a fresh state's are not; jit compiles a program once per placement, so a run that resumes in
-    the same process (or trains fresh and then restores) would compile every program twice.
-    Placing both the same way shares the programs."""
-    return jax.device_put(state, jax.devices()[0])
+def host(tree):
+    """Host copies (NumPy) of replicated arrays, from this process's first shard (a multi-host
+    array is not fully addressable, but each process holds a whole replica)."""
+    return jax.tree.map(lambda x: np.asarray(x.addressable_data(0)) if isinstance(x, jax.Array) else x, tree)
 
 
 def seed_keys(rcfg: RunConfig) -> jax.Array:
@@ -114,8 +137,8 @@ def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int, with_traj:
     prefix ``stochastic_``."""
     det, sto, _ = evaluator(mcfg, n_episodes, seed)(params_b)
     traj = evaluator(mcfg, n_episodes, seed, trajectory=True)(params_b) if with_traj else None
-    summ = summarize(jax.device_get(det))
-    summ.update({f"stochastic_{k}": v for k, v in summarize(jax.device_get(sto)).items()})
+    summ = summarize(host(det))
+    summ.update({f"stochastic_{k}": v for k, v in summarize(host(sto)).items()})
     return summ, traj
 
 
@@ -166,12 +189,17 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     (seconds) measures wall time and the ``rcfg.max_wall_s`` budget; ``progress_bar`` draws a
     tqdm bar over updates (for terminals) besides the ``log`` lines."""
     t_call = clock()
+    main = shd.is_main_process()  # process 0 logs and writes the files; all take part in checkpoints
+    if not main:
+        log, progress_bar = (lambda _: None), False
     ck_dir = os.path.join(out, "checkpoints")
-    _claim_output(out, ck_dir, resume, force)
-    os.makedirs(out, exist_ok=True)
+    if main:
+        _claim_output(out, ck_dir, resume, force)
+        os.makedirs(out, exist_ok=True)
     cfg_dict = to_dict(mcfg, rcfg)
     b = build(mcfg)
     keys = seed_keys(rcfg)
+    shardings = b.shardings(keys, rcfg.devices)
     history, evals, wall_before = [], [], 0.0
     step = ckpt.latest_step(ck_dir) if resume else None
     if resume and step is None:
@@ -182,26 +210,26 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
         if _key(saved_m) != _key(mcfg) or saved_r.seeds != rcfg.seeds or saved_r.seed != rcfg.seed:
             raise TrainConfigError(f"--resume: the checkpoint in {ck_dir} was made with a different config "
                                    f"(algo/env/mappo other than num_updates, or seeds); use a fresh --out")
-        state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step)
-        state = place(state)
+        state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step, shardings)
         history, evals, wall_before = meta["history"], meta["evals"], meta["wall_s"]
         log(f"resumed from update {step}")
     else:
         log(f"initialising {rcfg.seeds} seeds x {mcfg.num_envs} environments of {mcfg.scenario} "
             f"(the first call compiles the resets) ...")
-        state = place(b.init(keys))
+        state = b.init_on(shardings)(keys)
     tb = None
-    if rcfg.tensorboard:
+    if rcfg.tensorboard and main:
         from tamarl_jax.train.tblog import TensorBoardLog
 
         tb = TensorBoardLog(os.path.join(out, "tensorboard"))
     mgr = ckpt.manager(ck_dir, rcfg.keep_checkpoints)
     total = mcfg.num_updates
-    done_updates = int(np.asarray(state.update)[0])
+    done_updates = int(host(state.update)[0])
     steps_per_update = mcfg.num_envs * mcfg.rollout_len
     t0 = clock()
     log(f"training {mcfg.algo} on {mcfg.scenario}: {rcfg.seeds} seeds x {mcfg.num_envs} envs x {mcfg.rollout_len} "
-        f"steps, {total} updates, devices {jax.devices()}")
+        f"steps, {total} updates, env batch split over {rcfg.devices} of {len(jax.devices())} {jax.devices()[0].platform} "
+        f"device(s)")
     bar = Progress(log, total, done_updates, bar=progress_bar)
     stopped, first = None, None
     while done_updates < total:
@@ -210,15 +238,15 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
             bar.line(f"stopping: {stopped}")
             break
         n = min(rcfg.chunk_updates, total - done_updates)
-        if n not in b.chunks:
+        if not b.compiled(n, shardings):
             bar.line(f"compiling the training program ({n} updates per chunk; the first chunk's time includes it) ...")
         t_chunk = clock()
-        state, metrics = b.chunk(n)(state)
-        rows = _rows(jax.device_get(metrics))
+        state, metrics = b.chunk(n, shardings)(state)
+        rows = _rows(host(metrics))
         history.extend(rows)
         if tb is not None:
             tb.updates(rows)
-        done_updates = int(np.asarray(state.update)[0])
+        done_updates = int(host(state.update)[0])
         last = [r for r in rows if r["update"] == done_updates]
         wall = wall_before + clock() - t0
         ret = _nanmean(r["episode_return"] for r in rows)
@@ -254,7 +282,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     train_wall = wall_before + clock() - t0
     log(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds, final=True))
     summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed, with_traj=rcfg.gif)
-    env_steps = int(np.asarray(state.env_steps)[0])
+    env_steps = int(host(state.env_steps)[0])
     evals = [e for e in evals if e["update"] != done_updates]
     evals.append({"update": done_updates, "env_steps": env_steps, **summ})
     if tb is not None:
@@ -264,27 +292,29 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
                                     f"{rcfg.eval_episodes} layouts (seed {rcfg.eval_seed}) x {rcfg.seeds} seeds, "
                                     f"mean +- std over seeds"):
         log(line)
-    plots.write_csv(os.path.join(out, "metrics.csv"), history)
-    plots.write_csv(os.path.join(out, "evals.csv"), [r for e in evals for r in _eval_rows(e)])
-    plots.reward_curve(os.path.join(out, "reward_curve.png"), history,
-                       title=f"{mcfg.algo} / {mcfg.scenario}: training episode return")
     files = ["metrics.csv", "evals.csv", "results.json", "reward_curve.png", "checkpoints/"]
-    if rcfg.gif:
-        from tamarl_jax.envs.render import save_rollout
-
-        log("rendering rollout.gif (seed 0, evaluation layout 0, deterministic policy) ...")
-        save_rollout(b.trainer.env, unstack(traj), os.path.join(out, "rollout.gif"), frames=rcfg.gif_frames)
-        files.append("rollout.gif")
-    if tb is not None:
-        files.append("tensorboard/")
+    files += ["rollout.gif"] if rcfg.gif else []
+    files += ["tensorboard/"] if tb is not None else []
+    mesh_devices = jax.tree.leaves(shardings)[0].mesh.devices.size
     results = {"config": cfg_dict, "updates": done_updates, "updates_planned": total, "stopped_early": stopped,
                "env_steps_per_seed": env_steps,
-               "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
+               "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()[:mesh_devices]],
+               "processes": jax.process_count(), "jax": jax.__version__,
                "final_eval": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": v}
                               for k, v in summ.items()},
                "evals": evals, "files": files}
-    plots.write_json(os.path.join(out, "results.json"), results)
-    log(f"wrote {', '.join(files)} to {out}")
+    if main:
+        plots.write_csv(os.path.join(out, "metrics.csv"), history)
+        plots.write_csv(os.path.join(out, "evals.csv"), [r for e in evals for r in _eval_rows(e)])
+        plots.reward_curve(os.path.join(out, "reward_curve.png"), history,
+                           title=f"{mcfg.algo} / {mcfg.scenario}: training episode return")
+        if rcfg.gif:
+            from tamarl_jax.envs.render import save_rollout
+
+            log("rendering rollout.gif (seed 0, evaluation layout 0, deterministic policy) ...")
+            save_rollout(b.trainer.env, unstack(host(traj)), os.path.join(out, "rollout.gif"), frames=rcfg.gif_frames)
+        plots.write_json(os.path.join(out, "results.json"), results)
+        log(f"wrote {', '.join(files)} to {out}")
     return results
 
 
@@ -349,8 +379,8 @@ def evaluate_checkpoint(directory: str, episodes: int | None = None, seed: int |
     meta = ckpt.restore_meta(ck_dir, step)
     mcfg, rcfg = from_dict(meta["config"])
     b = build(mcfg)
-    state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, seed_keys(rcfg)), step)
-    state = place(state)
+    keys = seed_keys(rcfg)
+    state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step, b.shardings(keys, 1))
     n = episodes or rcfg.eval_episodes
     s = rcfg.eval_seed if seed is None else seed
     log(f"checkpoint of update {step} in {ck_dir}; " + _eval_notice(mcfg, n, s, rcfg.seeds))
