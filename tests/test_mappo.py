@@ -211,13 +211,13 @@ def tiny():
 
 
 def test_tiny_training_run_seeds_under_vmap(tiny):
-    from tamarl_jax.train.runner import place
-
     built, keys = tiny
-    chunk = built.chunk(2)
-    # placed as the training driver places its states, so that the program is test_train_cli's
-    s_a, m_a = chunk(place(built.init(keys)))
-    s_b, m_b = chunk(place(built.init(keys[::-1])))
+    # placed and compiled as the training driver does (one device), so that the program is
+    # test_train_cli's
+    sh = built.shardings(keys, 1)
+    chunk = built.chunk(2, sh)
+    s_a, m_a = chunk(built.init_on(sh)(keys))
+    s_b, m_b = chunk(built.init_on(sh)(keys[::-1]))
     for k in ("loss", "pg_loss", "value_loss", "entropy", "approx_kl", "grad_norm"):
         assert np.all(np.isfinite(np.asarray(m_a[k]))), k
     np.testing.assert_array_equal(np.asarray(m_a["env_steps"][0]), [64, 128])

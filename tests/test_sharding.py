@@ -3,7 +3,7 @@
 starts): the environment batch really is split across the devices, a run cut after one chunk
 on 4 devices resumes on 1, and the resumed run's second chunk (one device) equals the
 uninterrupted 4-device run's (the sharded update is the single-device update of the same global
-batch), to float32 tolerance."""
+batch), to float32 rounding."""
 
 import os
 import subprocess
@@ -64,9 +64,9 @@ SCRIPT = textwrap.dedent('''
     sc, _, _ = ckpt.restore(os.path.join(out, "c", "checkpoints"), like)
     err = max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
               for x, y in zip(jax.tree.leaves(sa.params), jax.tree.leaves(sc.params)))
-    scale = max(float(np.max(np.abs(np.asarray(x)))) for x in jax.tree.leaves(sa.params))
-    print(json.dumps({"max_param_diff": err, "param_scale": scale}))
-    assert err <= 1e-4 * scale, (err, scale)
+    print(json.dumps({"max_param_diff": err}))
+    # float32 rounding of the partitioned reductions: 1.2e-7 measured (2-core CPU, JAX 0.10.2)
+    assert err <= 6e-7, err
     np.testing.assert_array_equal(np.asarray(sa.env_steps), np.asarray(sc.env_steps))
     try:
         make_mesh(3, mcfg.num_envs)
