@@ -8,6 +8,8 @@
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
 #   bench/gpu_suite.sh safety  the env step with the safety layer off and active (tp, pairs), and the layer on the
 #                              wrap scenario and the blind controller (bench/safety.py; time limits sum to ~8 min)
+#   bench/gpu_suite.sh devices training throughput with the env batch split over 1, 2, 4 and 8 GPUs of one host
+#                              (bench/train.py --devices; counts above the GPUs present are skipped and said so)
 #   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
 #                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
 #                              BUDGET s each (three processes share the GPU, so the budget may stop them first)
@@ -41,6 +43,9 @@ short)
   run phys 90 physics.py --scenarios complex,simple --batch-sizes 4096 --no-peer
   run env 90 env.py --scenarios complex,simple --batch-sizes 4096
   run train 60 train.py --scenarios simple --algos ta_mappo --seeds 4 --num-envs 256 --updates 2
+  ;;
+devices)
+  run train_devices 540 train.py --scenarios simple --algos ta_mappo --seeds 1 --num-envs 1024 --updates 2 --devices 1,2,4,8
   ;;
 safety)
   run env_safety 200 env.py --scenarios simple,medium --batch-sizes 1024,4096 --safety tp,pairs --no-reference

@@ -90,6 +90,9 @@ def main(argv=None) -> None:
         for scenario in [s for s in args.scenarios.split(",") if s]:
             for algo in [a for a in args.algos.split(",") if a]:
                 for dev in csv_ints(args.devices):
+                    if dev > len(jax.devices()):
+                        print(f"devices {dev}: skipped, JAX sees {len(jax.devices())} device(s)", flush=True)
+                        continue
                     r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs,
                                 args.minibatch_size, dev)
                     rows.append(r)
