@@ -89,7 +89,10 @@ def test_training_sharded_over_four_devices_resumes_on_one(tmp_path):
 def test_device_counts_are_validated():
     with pytest.raises(TrainConfigError, match="run.devices must be an integer >= 1"):
         RunConfig(devices=0).validate()
+    import jax
+
     from tamarl_jax.train.sharding import DeviceError, make_mesh
 
-    with pytest.raises(DeviceError, match=r"run.devices must be an integer in \[1, 1\]"):
-        make_mesh(2, 8)
+    n = len(jax.devices())
+    with pytest.raises(DeviceError, match=rf"run.devices must be an integer in \[1, {n}\]"):
+        make_mesh(n + 1, 8 * (n + 1))
