@@ -26,7 +26,7 @@ import jax
 
 from bench.common import csv_ints, hardware, write_json
 from tamarl_jax.algos import MAPPOConfig, make_train
-from tamarl_jax.train.sharding import make_mesh, replicated, state_shardings
+from tamarl_jax.train import build
 
 
 def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: int, updates: int, epochs: int,
@@ -43,16 +43,13 @@ def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: in
     mb = minibatch or (cfg.minibatch_size if batch % cfg.minibatch_size == 0 else batch)
     if mb != cfg.minibatch_size:
         cfg = dataclasses.replace(cfg, minibatch_size=mb)
-        tr = make_train(cfg)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    init = lambda k: jax.lax.map(tr.init, k)
-    mesh = make_mesh(devices, num_envs)
-    sh = state_shardings(jax.eval_shape(init, keys), mesh, num_envs)
+    b = build(cfg)  # the training driver's programs, placed as it places them
+    sh = b.shardings(keys, devices)
     t0 = time.perf_counter()
-    state = jax.block_until_ready(jax.jit(init, out_shardings=sh)(keys))
+    state = jax.block_until_ready(b.init_on(sh)(keys))
     init_s = time.perf_counter() - t0
-    chunk = jax.jit(jax.vmap(lambda s: tr.train_chunk(s, updates)), in_shardings=(sh,),
-                    out_shardings=(sh, replicated(mesh)))
+    chunk = b.chunk(updates, sh)
     t0 = time.perf_counter()
     compiled = chunk.lower(state).compile()
     compile_s = time.perf_counter() - t0

@@ -48,14 +48,14 @@ class Built:
         return shd.state_shardings(jax.eval_shape(self.init, keys), shd.make_mesh(devices, n_envs), n_envs)
 
     def init_on(self, shardings) -> Callable:
-        k = tuple(jax.tree.leaves(shardings))
+        k = _placement(shardings)
         if k not in self.inits:
             tr = self.trainer
             self.inits[k] = jax.jit(lambda keys: jax.lax.map(tr.init, keys), out_shardings=shardings)
         return self.inits[k]
 
     def chunk(self, n: int, shardings=None) -> Callable:
-        k = (n, None if shardings is None else tuple(jax.tree.leaves(shardings)))
+        k = (n, _placement(shardings))
         if k not in self.chunks:
             f = jax.vmap(lambda ts: self.trainer.train_chunk(ts, n))
             if shardings is None:
@@ -66,7 +66,12 @@ class Built:
         return self.chunks[k]
 
     def compiled(self, n: int, shardings=None) -> bool:
-        return (n, None if shardings is None else tuple(jax.tree.leaves(shardings))) in self.chunks
+        return (n, _placement(shardings)) in self.chunks
+
+
+def _placement(shardings):
+    """Hashable identity of a state placement (None: unplaced)."""
+    return None if shardings is None else tuple(jax.tree.leaves(shardings))
 
 
 _BUILT: dict[str, Built] = {}
@@ -295,10 +300,9 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     files = ["metrics.csv", "evals.csv", "results.json", "reward_curve.png", "checkpoints/"]
     files += ["rollout.gif"] if rcfg.gif else []
     files += ["tensorboard/"] if tb is not None else []
-    mesh_devices = jax.tree.leaves(shardings)[0].mesh.devices.size
     results = {"config": cfg_dict, "updates": done_updates, "updates_planned": total, "stopped_early": stopped,
                "env_steps_per_seed": env_steps,
-               "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()[:mesh_devices]],
+               "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()[:rcfg.devices]],
                "processes": jax.process_count(), "jax": jax.__version__,
                "final_eval": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": v}
                               for k, v in summ.items()},
