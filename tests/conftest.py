@@ -21,6 +21,10 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not i
     import tempfile
 
     _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="tamarl-jax-xla-cache-")
+    # every program, however small: the workers and the subprocesses (notebook kernels, the
+    # multi-device test) compile many of the same small ones (eager operations on the same
+    # shapes)
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -40,6 +44,22 @@ def simple_reach_states():
     for _ in range(7):
         states.append(step(states[-1], pol(states[-1].pipeline_state)))
     return env, states, step
+
+
+# The suite's test files, longest first (their times on 2 cores, about 240 s down to 30 s): the
+# workers take whole files in collection order (``--dist loadfile`` with
+# ``--no-loadscope-reorder`` in pyproject.toml), so the long files start first and the short ones
+# fill the end, and the workers finish together. Files not named keep their order after these.
+# test_train_cli.py comes before test_sharding.py: the latter's one-device programs are the
+# former's (the same short tiny config), read from the compilation cache when they were built.
+LONGEST_FIRST = ("test_train_cli.py", "test_env.py", "test_safety.py", "test_sharding.py", "test_physics_dynamics.py",
+                 "test_learning.py", "test_mappo.py", "test_physics_statics.py", "test_physics_api.py",
+                 "test_braid.py", "test_notebooks.py", "test_training_wiring.py", "test_physics_solvers.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 def pytest_unconfigure(config):

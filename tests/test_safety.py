@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 
 from tamarl_jax import physics
 from tamarl_jax.safety import SafetyConfig, SafetyConfigError, make_layer, project_halfspace, project_qp
-from tamarl_jax.safety.risk import linearise, linearise_max, lookahead_params, pair_linking, predict_shapes
+from tamarl_jax.safety.risk import linearise, lookahead_params, pair_linking, predict_shapes
 
 N_DIM = 6
 
@@ -192,50 +192,63 @@ jax.tree_util.register_pytree_node(_State, lambda s: ((s.rod, s.layout), None), 
 
 @pytest.fixture(scope="module")
 def two_arm_case():
+    """(env, state, action, r0, predict): the two-arm case with the arms apart (the lookahead
+    without contact is the same dynamics, and compiles faster), r0 = |Lk| predicted one control
+    step ahead at the action (a1 = 1), and the jitted forward prediction of the pair's Lk."""
     p, rod, a, ob, ws = _two_arms(jnp.float32)
-    env = _Env(p)
-    es = _State(rod, _Layout(ob, ws))
-    # the arms are apart: the lookahead without contact is the same dynamics, and compiles faster
     pl = lookahead_params(p, False)
-    (r0, J, _), (rm, gm, _) = jax.jit(lambda a: (linearise(pl, rod, a, ob, ws, 1, 1.0),
-                                                 linearise_max(pl, rod, a, ob, ws, 1, 1.0)))(a)
-    # one pair: its risk and gradient are the maximum's
-    np.testing.assert_allclose(np.asarray(gm), np.asarray(J), rtol=1e-6, atol=1e-7 * float(jnp.abs(J).max()))
-    assert float(rm[0]) == pytest.approx(float(r0[0]), rel=1e-6)
-    # the largest decrease of the linearised |Lk| the box allows
-    reach = float(jnp.sum(jnp.abs(J[0]) * jnp.where(J[0] > 0, a.reshape(-1) + 1.0, 1.0 - a.reshape(-1))))
-    return env, es, a, float(r0[0]), reach
+    predict = jax.jit(lambda act: pair_linking(predict_shapes(pl, rod, act, ob, ws, 1)))
+    return _Env(p), _State(rod, _Layout(ob, ws)), a, abs(float(predict(a)[0])), predict
 
 
 def test_active_layer_meets_the_linearised_bound_monitor_changes_nothing_and_vmaps(two_arm_case):
     from tamarl_jax.safety.project import Projection
 
-    env, es, a, r0, reach = two_arm_case
-    tau = r0 - 0.5 * reach                       # feasible inside the box, but not at the proposal
+    env, es, a, r0, predict = two_arm_case
+    # inside the box one control step lowers the linearised risk by at most 0.0044, 5.7 % of
+    # r0 = 0.077 (measured): a bound 3 % below r0 is feasible, but not at the proposal
+    tau = 0.97 * r0
+    pl = lookahead_params(env.p, False)
+    ob, ws = es.layout.obstacles, es.layout.workspace
     # a QP whose interior-point iteration failed: counted, and the closed form stands in
     nan_qp = lambda a0, *_: Projection(action=jnp.full_like(a0, jnp.nan), multiplier=jnp.zeros(1, a0.dtype),
                                        violation=jnp.zeros((), a0.dtype))
-    mk = lambda **kw: make_layer(env, SafetyConfig(**{"mode": "active", "tau": tau, "lookahead_contact": False, **kw}))
+    mk = lambda qp=project_qp, risk_model=None, **kw: make_layer(
+        env, SafetyConfig(**{"mode": "active", "tau": tau, "lookahead_contact": False, **kw}), qp=qp,
+        risk_model=risk_model)
     # the barrier condition's bound r(s) + gamma (tau - r(s)) with the pair's current risk r(s)
     r_now = float(jnp.abs(pair_linking(es.rod.x))[0])
     gamma = 0.5
-    layers = {"tp": mk(), "pairs": mk(constraint="pairs"), "monitor": mk(mode="monitor"),
-              "loose": mk(constraint="pairs", tau=2.0 * r0 + 0.1),
-              "barrier": mk(barrier_rate=gamma, tau=r_now + (tau - r_now) / gamma)}
-    layers["failing"] = make_layer(env, SafetyConfig(mode="active", constraint="pairs", tau=tau, lookahead_contact=False),
-                                   qp=nan_qp)
     batch_a = a[None] * jnp.asarray([1.0, 0.0])[:, None, None]
     batch_s = jax.tree.map(lambda x: jnp.broadcast_to(x, (2,) + x.shape), es)
 
     def run(a, es, batch_a, batch_s):
-        # one program for every layer (they share the lookahead), and the "tp" layer vmapped
-        return {k: f(a, es) for k, f in layers.items()}, jax.vmap(layers["tp"])(batch_a, batch_s)
+        # the lookahead's linearisation at a as a linear risk model, for the layers that test
+        # the projection logic (one program, one reverse pass each for the two real models)
+        r_a, J, lk_a = linearise(pl, es.rod, a, ob, ws, 1, 1.0)
+
+        def linear(a0, _):
+            d = J @ (a0.reshape(-1) - a.reshape(-1))
+            return r_a + d, J, lk_a + jnp.sign(lk_a) * d
+
+        layers = {"pairs": mk(constraint="pairs"), "tp_linear": mk(risk_model=linear),
+                  "monitor": mk(mode="monitor", risk_model=linear),
+                  "loose": mk(constraint="pairs", tau=2.0 * r0 + 0.1, risk_model=linear),
+                  "barrier": mk(barrier_rate=gamma, tau=r_now + (tau - r_now) / gamma, risk_model=linear),
+                  "failing": mk(constraint="pairs", qp=nan_qp, risk_model=linear)}
+        # the "tp" layer with its own model (linearise_max), vmapped over two environments
+        return {k: f(a, es) for k, f in layers.items()}, jax.vmap(mk())(batch_a, batch_s)
 
     out, (a_vm, info_vm) = jax.jit(run)(a, es, batch_a, batch_s)
+    out["tp"] = jax.tree.map(lambda x: x[0], (a_vm, info_vm))
     assert bool(out["failing"][1].fallback) and not bool(out["pairs"][1].fallback)
-    np.testing.assert_allclose(np.asarray(out["failing"][0]), np.asarray(out["tp"][0]), atol=1e-6)  # one pair: = tp
+    # one pair: the closed form of the maximum's gradient (linearise_max) = that of linearise,
+    # and the QP = the closed form
+    np.testing.assert_allclose(np.asarray(out["tp_linear"][0]), np.asarray(out["tp"][0]), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(out["failing"][0]), np.asarray(out["tp_linear"][0]), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(out["pairs"][0]), np.asarray(out["tp"][0]), atol=2e-4)
     # the barrier's bound is tau here: the same projection as the plain "tp" layer
-    np.testing.assert_allclose(np.asarray(out["barrier"][0]), np.asarray(out["tp"][0]), atol=2e-5)
+    np.testing.assert_allclose(np.asarray(out["barrier"][0]), np.asarray(out["tp_linear"][0]), atol=2e-5)
     for c in ("tp", "pairs", "barrier"):
         a_act, info = out[c]
         assert float(info.risk) == pytest.approx(r0, rel=1e-4), c
@@ -243,21 +256,17 @@ def test_active_layer_meets_the_linearised_bound_monitor_changes_nothing_and_vma
         assert np.all(np.abs(np.asarray(a_act)) <= 1.0)
         assert bool(np.all(info.moved)), c                                 # both arms take part
         # the executed step is safer than the proposal's
-        lk = pair_linking(predict_shapes(lookahead_params(env.p, False), es.rod, a_act, es.layout.obstacles,
-                                         es.layout.workspace, 1))
-        assert float(jnp.max(jnp.abs(lk))) < r0, c
-    np.testing.assert_allclose(np.asarray(out["pairs"][0]), np.asarray(out["tp"][0]), atol=2e-4)  # one pair
+        assert float(jnp.max(jnp.abs(predict(a_act)))) < r0, c
     # monitor: a no-op that reports the active layer's intervention
     a_mon, info_m = out["monitor"]
     np.testing.assert_array_equal(np.asarray(a_mon), np.asarray(a))
     assert bool(np.all(info_m.moved))
-    np.testing.assert_allclose(np.asarray(info_m.correction), np.asarray(out["tp"][1].correction), rtol=1e-3)
+    np.testing.assert_allclose(np.asarray(info_m.correction), np.asarray(out["tp_linear"][1].correction), rtol=1e-3)
     # a bound above the prediction: the action passes unchanged
     a_l, info_l = out["loose"]
     np.testing.assert_allclose(np.asarray(a_l), np.asarray(a), atol=1e-5)
     assert not bool(np.any(info_l.moved))
-    # vmapped over two environments = one at a time; the zero action is inside the bound
-    np.testing.assert_allclose(np.asarray(a_vm[0]), np.asarray(out["tp"][0]), atol=1e-5)
+    # vmapped: the second environment's zero action is inside the bound, and passes unchanged
     np.testing.assert_array_equal(np.asarray(a_vm[1]), np.zeros_like(np.asarray(a)))
     assert bool(np.all(info_vm.moved[0])) and not bool(np.any(info_vm.moved[1]))
 

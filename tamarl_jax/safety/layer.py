@@ -67,11 +67,16 @@ def safety_metrics(info: SafetyInfo) -> dict:
             "safety_qp_fallbacks": jnp.mean(info.fallback.astype(jnp.float32))}
 
 
-def make_layer(env, cfg: SafetyConfig, qp=project_qp):
+def make_layer(env, cfg: SafetyConfig, qp=project_qp, risk_model=None):
     """layer(action (N, A), env_state) -> (executed action (N, A), SafetyInfo) for ``env`` (an
     ``ArmsEnv``; ``env_state`` its ``EnvState``, the brax state's ``pipeline_state``). With mode
     "off" the action passes through untouched and the info is zeros (nothing is computed).
-    ``qp``: the multi-constraint projection of "pairs" (``project_qp``'s signature)."""
+    ``qp``: the multi-constraint projection of "pairs" (``project_qp``'s signature).
+    ``risk_model``: the risk model, (a0 (N, A), env_state) -> (r0 (P,), J (P, N * A), lk0 (P,)),
+    every arm pair's predicted risk at a0, its Jacobian and the signed Lk behind it (the "tp"
+    constraint takes the largest pair's row); default the lookahead through the rod dynamics
+    (``risk.linearise``, and for "tp" ``risk.linearise_max``, one backward pass). A surrogate,
+    e.g. a learned model, plugs in here."""
     n, a_size = env.n_arms, env.action_size
     a1 = float(env.topo_cfg.a1)
     p = lookahead_params(env.p, cfg.lookahead_contact)
@@ -95,7 +100,13 @@ def make_layer(env, cfg: SafetyConfig, qp=project_qp):
         ob, ws = es.layout.obstacles, es.layout.workspace
         flat = a0.reshape(-1)
         lo, hi = -jnp.ones_like(flat), jnp.ones_like(flat)
-        if cfg.constraint == "tp":
+        if risk_model is not None:
+            r0, J, lk0 = risk_model(a0, es)
+            rows = jnp.arange(lk0.shape[0])
+            if cfg.constraint == "tp":
+                rows = jnp.argmax(r0)[None]
+                r0, J = r0[rows], J[rows]
+        elif cfg.constraint == "tp":
             r0, J, lk0 = linearise_max(p, es.rod, a0, ob, ws, cfg.horizon, a1)
             rows = jnp.argmax(jnp.abs(lk0))[None]
         else:

@@ -139,7 +139,8 @@ def _nanmean(xs) -> float:
 def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int, with_traj: bool = False):
     """(summary over seeds, stacked states of seed 0 on layout 0 or None without ``with_traj``)
     of one evaluation: the deterministic policy's metrics, and the stochastic policy's with the
-    prefix ``stochastic_``."""
+    prefix ``stochastic_``. It runs on one device (``sharding.on_one_device``)."""
+    params_b = shd.on_one_device(params_b)
     det, sto, _ = evaluator(mcfg, n_episodes, seed)(params_b)
     traj = evaluator(mcfg, n_episodes, seed, trajectory=True)(params_b) if with_traj else None
     summ = summarize(host(det))

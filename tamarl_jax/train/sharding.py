@@ -61,6 +61,22 @@ def replicated(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, P())
 
 
+def on_one_device(tree):
+    """``tree`` with each array that spans several devices (a replicated one) replaced by its
+    copy on this process's first device, placed as a one-device mesh's replicated array (the
+    placement of a one-device run, so both share a compiled program); arrays on one device and
+    other leaves are returned as they are. Evaluation runs this way: its few episodes gain nothing
+    from the mesh, and on replicated inputs every device would run all of them."""
+    target = replicated(Mesh(np.asarray(jax.local_devices()[:1]), (AXIS,)))
+
+    def one(x):
+        if not isinstance(x, jax.Array) or len(x.sharding.device_set) == 1:
+            return x
+        return jax.device_put(x.addressable_data(0), target)
+
+    return jax.tree.map(one, tree)
+
+
 def init_distributed() -> bool:
     """Call ``jax.distributed.initialize()`` when the standard variables of a multi-process run
     are set (``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES``, ``JAX_PROCESS_ID``; or a cluster
