@@ -21,10 +21,6 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not i
     import tempfile
 
     _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="tamarl-jax-xla-cache-")
-    # every program, however small: the workers and the subprocesses (notebook kernels, the
-    # multi-device test) compile many of the same small ones (eager operations on the same
-    # shapes)
-    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -46,7 +42,7 @@ def simple_reach_states():
     return env, states, step
 
 
-# The suite's test files, longest first (their times on 2 cores, about 240 s down to 30 s): the
+# The suite's test files, longest first (their summed test times on 2 cores, about 250 s down to 30 s): the
 # workers take whole files in collection order (``--dist loadfile`` with
 # ``--no-loadscope-reorder`` in pyproject.toml), so the long files start first and the short ones
 # fill the end, and the workers finish together. Files not named keep their order after these.
