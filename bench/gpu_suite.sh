@@ -13,6 +13,9 @@
 #   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
 #                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
 #                              BUDGET s each (three processes share the GPU, so the budget may stop them first)
+#   bench/gpu_suite.sh sweep   learning per env step of variants of the CPU main job's config (2 seeds x 64 envs,
+#                              STEPS env steps per seed each, default what the CPU trains in its 8 minutes;
+#                              bench/sweep.py, BUDGET s in all)
 # Results go to $OUT (default ./gpu_out): JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
 # `claim` has run on one H100 (docs/training.md has the figures); `long` and `ablate` have not run on a GPU yet.
@@ -112,5 +115,12 @@ long | ablate)
   done
   trap - EXIT INT TERM
   ;;
-*) echo "usage: $0 bench|short|learn|claim|long|ablate" >&2; exit 2 ;;
+sweep)
+  STEPS=${STEPS:-368640}; BUDGET=${BUDGET:-480}
+  VARIANTS=${VARIANTS:-"base;init_log_std=-1;init_log_std=-1,lr=1e-3;init_log_std=-1,lr=1e-3,lr_schedule=linear;init_log_std=-1,epochs=8;init_log_std=-1,minibatch_size=512;init_log_std=-1,clip_eps=0.2;init_log_std=-1.5;init_log_std=-1,hidden=[64,64]"}
+  timeout "$BUDGET" "$PY" bench/sweep.py --config simple --steps "$STEPS" --eval-every 60 --variants "$VARIANTS" \
+    --out "$OUT/sweep.json" --csv "$OUT/sweep.csv" > "$OUT/sweep.log" 2>&1
+  grep -vE "^hardware|Warning|warn" "$OUT/sweep.log" | tail -60 | cut -c1-300
+  ;;
+*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|devices|sweep" >&2; exit 2 ;;
 esac

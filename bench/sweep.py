@@ -1,0 +1,141 @@
+"""Learning at equal env steps for variants of one training config (a hyperparameter sweep).
+
+Each variant is the config with some fields replaced (``mappo`` fields by name, ``run`` fields
+as ``run.<name>``; values parsed as YAML), trained for ``--steps`` env steps per seed with the
+same seeds, and evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints
+the deterministic and stochastic evaluation completion and entanglement of every variant at
+every evaluation, with the throughput, and writes them as JSON (``--out``) and CSV
+(``--csv``). The first variant is the reference: the table gives each variant's final
+completion minus the reference's. Runs unchanged on CPU or GPU; on a GPU the config's shape (for
+the CPU config: 2 seeds x 64 envs) runs many times faster than on the CPU, so the sweep answers
+which settings learn fastest per env step at the CPU's shape.
+
+    python bench/sweep.py --config simple --steps 400000 --eval-every 50 \\
+        --variants "base;init_log_std=-1;lr=1e-3;epochs=8;ent_coef=0.01" --out sweep.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import os
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np
+import yaml
+
+from bench.common import hardware, write_json
+from tamarl_jax.train import load_config, run_training
+
+
+def split_top(text: str) -> list[str]:
+    """``text`` split at the commas outside brackets ("a=1,hidden=[64,64]" -> two parts)."""
+    parts, depth, cur = [], 0, ""
+    for ch in text:
+        depth += (ch == "[") - (ch == "]")
+        if ch == "," and depth == 0:
+            parts.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    return parts + [cur]
+
+
+def _number(text: str):
+    """An int or float where ``text`` is one ("1e-3" included, which YAML reads as a string),
+    else ``text`` parsed as YAML (lists, booleans, strings)."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return yaml.safe_load(text)
+
+
+def parse_variant(text: str, mcfg, rcfg):
+    """(name, MAPPOConfig, RunConfig) of one ``field=value,...`` variant ("base": unchanged)."""
+    m, r = {}, {}
+    for part in [p.strip() for p in split_top(text) if p.strip() and p.strip() != "base"]:
+        if "=" not in part:
+            raise SystemExit(f"--variants: {part!r} is not field=value")
+        field, value = part.split("=", 1)
+        value = _number(value)
+        if isinstance(value, list):
+            value = tuple(value)
+        target, obj = (r, rcfg) if field.startswith("run.") else (m, mcfg)
+        field = field[4:] if field.startswith("run.") else field
+        if not hasattr(obj, field):
+            raise SystemExit(f"--variants: unknown field {field!r} of {type(obj).__name__}")
+        target[field] = value
+    mcfg = dataclasses.replace(mcfg, **m).validate()
+    rcfg = dataclasses.replace(rcfg, **r)
+    rcfg.validate()
+    return text.strip() or "base", mcfg, rcfg
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--config", default="simple", help="training YAML path or shipped config name")
+    ap.add_argument("--variants", default="base", help="';'-separated variants, each 'field=value,...' or 'base'")
+    ap.add_argument("--steps", type=int, default=400_000, help="env steps per seed of every variant")
+    ap.add_argument("--eval-every", type=int, default=50, help="updates between evaluations")
+    ap.add_argument("--seeds", type=int, default=0, help="seeds trained together (0: the config's)")
+    ap.add_argument("--out", help="write results JSON here")
+    ap.add_argument("--csv", help="write one row per variant and evaluation here")
+    args = ap.parse_args(argv)
+    mcfg0, rcfg0 = load_config(args.config)
+    hw = hardware()
+    print(f"hardware: {hw}")
+    rows, runs = [], []
+    for text in [v for v in args.variants.split(";") if v.strip()]:
+        name, mcfg, rcfg = parse_variant(text, mcfg0, rcfg0)
+        per_update = mcfg.num_envs * mcfg.rollout_len
+        updates = -(-args.steps // per_update)
+        mcfg = dataclasses.replace(mcfg, num_updates=updates)
+        rcfg = dataclasses.replace(rcfg, eval_every=args.eval_every, gif=False, max_wall_s=0.0,
+                                   seeds=args.seeds or rcfg.seeds)
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory(prefix="sweep-") as out:
+            res = run_training(mcfg, rcfg, out, log=lambda s: None)
+            with open(os.path.join(out, "evals.csv")) as f:
+                evals = list(csv.DictReader(f))
+        wall = time.perf_counter() - t0
+        by_update = {}
+        for e in evals:
+            by_update.setdefault(int(e["update"]), []).append(e)
+        curve = []
+        for u, es in sorted(by_update.items()):
+            mean = lambda k: float(np.mean([float(e[k]) for e in es]))
+            curve.append({"variant": name, "update": u, "env_steps_per_seed": u * per_update,
+                          "completion_det": mean("completion_rate"), "completion_sto": mean("stochastic_completion_rate"),
+                          "entangled_det": mean("entanglement_rate"), "entangled_sto": mean("stochastic_entanglement_rate")})
+        rows.extend(curve)
+        runs.append({"variant": name, "updates": updates, "wall_s": wall, "final": curve[-1]})
+        print(f"{name}: {updates} updates, {wall:.0f} s in all ({rcfg.seeds * updates * per_update / wall:,.0f} env "
+              f"steps/s with evaluations and compile)", flush=True)
+        for c in curve:
+            print(f"  update {c['update']:5d} ({c['env_steps_per_seed']:>9,} env steps/seed): completion det "
+                  f"{c['completion_det']:5.1f}%  sto {c['completion_sto']:5.1f}%  entangled det {c['entangled_det']:5.1f}%  "
+                  f"sto {c['entangled_sto']:5.1f}%", flush=True)
+    ref = runs[0]["final"]
+    print(f"final evaluation, against the first variant ({runs[0]['variant']}):")
+    for r in runs:
+        f = r["final"]
+        print(f"  {r['variant']:40s} completion det {f['completion_det']:5.1f}% ({f['completion_det'] - ref['completion_det']:+5.1f})"
+              f"  sto {f['completion_sto']:5.1f}% ({f['completion_sto'] - ref['completion_sto']:+5.1f})  entangled det "
+              f"{f['entangled_det']:5.1f}%")
+    if args.csv:
+        with open(args.csv, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    write_json(args.out, {"hardware": hw, "args": vars(args), "runs": runs, "curves": rows})
+
+
+if __name__ == "__main__":
+    main()
