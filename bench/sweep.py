@@ -101,7 +101,7 @@ def main(argv=None) -> None:
                                    seeds=args.seeds or rcfg.seeds)
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="sweep-") as out:
-            res = run_training(mcfg, rcfg, out, log=lambda s: None)
+            run_training(mcfg, rcfg, out, log=lambda s: None)
             with open(os.path.join(out, "evals.csv")) as f:
                 evals = list(csv.DictReader(f))
         wall = time.perf_counter() - t0

@@ -8,7 +8,7 @@ import math
 import os
 import sys
 
-ALGOS = ("mappo", "ta_mappo")
+ALGOS = ("mappo", "ta_mappo", "happo", "hatrpo")  # algos.mappo.ALGOS, likewise
 BASELINES = ("reach", "no_cross", "shape_check")  # envs.scripted.BASELINES, repeated so that parsing does not import JAX
 SAFETY_MODES = ("off", "monitor", "active")  # safety.MODES, likewise
 

@@ -47,7 +47,11 @@ from tamarl_jax.topology import dynamic_discount
 ALGOS = {
     "mappo": {"topology_state": False, "topology_reward": False, "dynamic_discount": False},
     "ta_mappo": {"topology_state": True, "topology_reward": True, "dynamic_discount": True},
+    "happo": {"topology_state": False, "topology_reward": False, "dynamic_discount": False},
+    "hatrpo": {"topology_state": False, "topology_reward": False, "dynamic_discount": False},
 }
+# the algorithms with one actor per arm, updated one arm after another (``algos.happo``)
+PER_AGENT = ("happo", "hatrpo")
 
 
 class ConfigError(ValueError):
@@ -93,6 +97,13 @@ class MAPPOConfig:
     predicting the topology status (SAFE / WARNING / ENTANGLED) of the next state, trained by
     cross-entropy on every agent-transition of the rollout, the on-policy counterpart of the
     off-policy methods' dual experience pool.
+    HAPPO / HATRPO (``algo`` "happo" / "hatrpo", ``algos.happo``): one actor per arm, updated
+    in a random order with the M-factor; HAPPO's per-arm minibatch is minibatch_size / n_arms
+    transitions. kl_threshold: HATRPO's KL bound delta per agent step [nats]; cg_iters /
+    cg_damping: its conjugate-gradient iterations and the damping added to the Fisher-vector
+    product; ls_steps / ls_backtrack / ls_accept_ratio: the line search's fractions
+    ls_backtrack^j, j < ls_steps, and the least ratio of the surrogate's gain to its linear
+    prediction (HARL's defaults).
     """
 
     algo: str = "ta_mappo"
@@ -125,6 +136,12 @@ class MAPPOConfig:
     reset_pool: int = 1
     safety: SafetyConfig = SafetyConfig()
     risk_head_coef: float = 0.0
+    kl_threshold: float = 0.01
+    cg_iters: int = 10
+    cg_damping: float = 0.1
+    ls_steps: int = 10
+    ls_backtrack: float = 0.8
+    ls_accept_ratio: float = 0.5
 
     @staticmethod
     def for_algo(algo: str, **fields) -> "MAPPOConfig":
@@ -169,6 +186,12 @@ class MAPPOConfig:
         need(is_num(self.value_norm_beta) and 0 < self.value_norm_beta < 1, "value_norm_beta", "in (0, 1)")
         need(isinstance(self.safety, SafetyConfig), "safety", "a SafetyConfig")
         need(is_num(self.risk_head_coef) and 0 <= self.risk_head_coef <= 10, "risk_head_coef", "in [0, 10]")
+        need(is_num(self.kl_threshold) and 0 < self.kl_threshold <= 1, "kl_threshold", "in (0, 1]")
+        need(is_int(self.cg_iters) and 1 <= self.cg_iters <= 100, "cg_iters", "an integer in [1, 100]")
+        need(is_num(self.cg_damping) and 0 <= self.cg_damping <= 10, "cg_damping", "in [0, 10]")
+        need(is_int(self.ls_steps) and 1 <= self.ls_steps <= 50, "ls_steps", "an integer in [1, 50]")
+        need(is_num(self.ls_backtrack) and 0 < self.ls_backtrack < 1, "ls_backtrack", "in (0, 1)")
+        need(is_num(self.ls_accept_ratio) and 0 <= self.ls_accept_ratio < 1, "ls_accept_ratio", "in [0, 1)")
         return self
 
     def check_batch(self, n_arms: int) -> int:
@@ -177,6 +200,9 @@ class MAPPOConfig:
         if batch % self.minibatch_size:
             raise ConfigError(f"mappo.minibatch_size must divide rollout_len * num_envs * n_arms = {batch}, "
                               f"got {self.minibatch_size}")
+        if self.algo in PER_AGENT and self.minibatch_size % n_arms:
+            raise ConfigError(f"mappo.minibatch_size must be a multiple of n_arms = {n_arms} for {self.algo} "
+                              f"(each arm's minibatch is minibatch_size / n_arms), got {self.minibatch_size}")
         return batch // self.minibatch_size
 
 
@@ -298,15 +324,16 @@ def trainable(params: dict) -> dict:
     return {k: v for k, v in params.items() if k != STATS_KEY}
 
 
-def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, vn: ValueNorm,
-             mb: Batch, aux_loss=None) -> tuple[jax.Array, dict]:
-    """Clipped PPO objective + clipped value loss (normalised units) - entropy bonus (+ aux)."""
-    mean, log_std = actor.apply(params["actor"], mb.obs)
-    logp = nets.squashed_log_prob(mean, log_std, mb.u)
-    log_ratio = logp - mb.log_prob
-    ratio = jnp.exp(log_ratio)
-    adv = (mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8)
-    pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv))
+def clipped_surrogate(ratio: jax.Array, adv: jax.Array, clip_eps: float, factor=1.0) -> jax.Array:
+    """PPO's clipped objective to minimise, -mean(factor * min(r A, clip(r, 1 - eps, 1 + eps) A)),
+    with the advantages A normalised over the minibatch; ``factor`` is HAPPO's M (1 for PPO)."""
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    return -jnp.mean(factor * jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * adv))
+
+
+def value_loss(params: dict, cfg: MAPPOConfig, critic: nets.Critic, vn: ValueNorm, mb: Batch) -> tuple[jax.Array, dict]:
+    """vf_coef times the clipped value loss (normalised units), plus risk_head_coef times the
+    risk head's cross-entropy where the critic has one; (loss, its parts)."""
     out = critic.apply(params["critic"], mb.global_state, mb.obs)
     v, logits = out if isinstance(out, tuple) else (out, None)
     tgt = vn.normalize(mb.target)
@@ -316,17 +343,30 @@ def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Cri
         v_clipped = v_old + jnp.clip(v - v_old, -cfg.value_clip, cfg.value_clip)
         v_err = jnp.maximum(v_err, jnp.square(v_clipped - tgt))
     v_loss = 0.5 * jnp.mean(v_err)
-    ent = jnp.mean(nets.squashed_entropy(mean, log_std, mb.u))
-    total = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
-    aux = jnp.zeros(())
-    if aux_loss is not None:
-        aux = aux_loss(params, mb)
-        total = total + aux
+    total = cfg.vf_coef * v_loss
     risk = jnp.zeros(())
     if logits is not None:
         risk = risk_head_loss(logits, mb.next_status)
         total = total + cfg.risk_head_coef * risk
-    info = {"pg_loss": pg, "value_loss": v_loss, "entropy": ent, "aux_loss": aux, "risk_head_loss": risk,
+    return total, {"value_loss": v_loss, "risk_head_loss": risk}
+
+
+def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, vn: ValueNorm,
+             mb: Batch, aux_loss=None) -> tuple[jax.Array, dict]:
+    """Clipped PPO objective + clipped value loss (normalised units) - entropy bonus (+ aux)."""
+    mean, log_std = actor.apply(params["actor"], mb.obs)
+    logp = nets.squashed_log_prob(mean, log_std, mb.u)
+    log_ratio = logp - mb.log_prob
+    ratio = jnp.exp(log_ratio)
+    pg = clipped_surrogate(ratio, mb.advantage, cfg.clip_eps)
+    v_total, v_info = value_loss(params, cfg, critic, vn, mb)
+    ent = jnp.mean(nets.squashed_entropy(mean, log_std, mb.u))
+    total = pg + v_total - cfg.ent_coef * ent
+    aux = jnp.zeros(())
+    if aux_loss is not None:
+        aux = aux_loss(params, mb)
+        total = total + aux
+    info = {"pg_loss": pg, **v_info, "entropy": ent, "aux_loss": aux,
             "approx_kl": jnp.mean((ratio - 1) - log_ratio),
             "clip_frac": jnp.mean((jnp.abs(ratio - 1) > cfg.clip_eps).astype(jnp.float32))}
     return total, info
@@ -339,29 +379,40 @@ def risk_head_loss(logits: jax.Array, status: jax.Array) -> jax.Array:
     return -jnp.mean(jnp.take_along_axis(logp, status[:, None].astype(jnp.int32), axis=-1))
 
 
-def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: optax.GradientTransformation,
-               params: dict, opt_state, vn: ValueNorm, batch: Batch, key: jax.Array, aux_loss=None):
-    """``epochs`` shuffled passes of minibatch Adam steps on ``batch``; returns (params,
-    opt_state, metrics averaged over all minibatch steps). ``vn`` must already include the
-    batch's targets."""
-    b = batch.u.shape[0]
-    n_mb = b // cfg.minibatch_size
-    stats = params.get(STATS_KEY)
-    params = trainable(params)
+def minibatch_epochs(loss_fn: Callable, tx: optax.GradientTransformation, params, opt_state, batch, key: jax.Array,
+                     epochs: int, minibatch_size: int):
+    """``epochs`` shuffled passes of minibatch steps of ``tx`` on ``loss_fn(params, minibatch) ->
+    (loss, info)`` over ``batch`` (a pytree with leading axis B, a multiple of
+    ``minibatch_size``); returns (params, opt_state, info of every step stacked (epochs, B /
+    minibatch_size))."""
+    b = jax.tree.leaves(batch)[0].shape[0]
+    n_mb = b // minibatch_size
 
     def mb_step(carry, mb):
         p, o = carry
-        (loss, info), g = jax.value_and_grad(ppo_loss, has_aux=True)(p, cfg, actor, critic, vn, mb, aux_loss)
+        (loss, info), g = jax.value_and_grad(loss_fn, has_aux=True)(p, mb)
         upd, o = tx.update(g, o, p)
         p = optax.apply_updates(p, upd)
         return (p, o), {**info, "loss": loss, "grad_norm": optax.tree.norm(g)}
 
     def epoch(carry, k):
         perm = jax.random.permutation(k, b)
-        mbs = jax.tree.map(lambda x: x[perm].reshape((n_mb, cfg.minibatch_size) + x.shape[1:]), batch)
+        mbs = jax.tree.map(lambda x: x[perm].reshape((n_mb, minibatch_size) + x.shape[1:]), batch)
         return jax.lax.scan(mb_step, carry, mbs)
 
-    (params, opt_state), info = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, cfg.epochs))
+    (params, opt_state), info = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, epochs))
+    return params, opt_state, info
+
+
+def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: optax.GradientTransformation,
+               params: dict, opt_state, vn: ValueNorm, batch: Batch, key: jax.Array, aux_loss=None):
+    """``epochs`` shuffled passes of minibatch Adam steps on ``batch``; returns (params,
+    opt_state, metrics averaged over all minibatch steps). ``vn`` must already include the
+    batch's targets."""
+    stats = params.get(STATS_KEY)
+    loss = lambda p, mb: ppo_loss(p, cfg, actor, critic, vn, mb, aux_loss)
+    params, opt_state, info = minibatch_epochs(loss, tx, trainable(params), opt_state, batch, key, cfg.epochs,
+                                               cfg.minibatch_size)
     if stats is not None:
         params = {**params, STATS_KEY: stats}
     return params, opt_state, jax.tree.map(jnp.mean, info)
@@ -393,6 +444,15 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     env = make_env_for(cfg) if env is None else env
     n, a_size = env.n_arms, env.action_size
     actor = nets.Actor(a_size, hidden=cfg.hidden, init_log_std=cfg.init_log_std)
+    per_agent = cfg.algo in PER_AGENT
+    if per_agent:
+        from tamarl_jax.algos import happo
+
+        if hooks.aux_loss is not None or hooks.aux_params is not None:
+            raise ConfigError(f"mappo.algo = {cfg.algo!r} takes no auxiliary loss hook (its actors train one by one)")
+        policy = happo.policy(actor)
+    else:
+        policy = actor.apply
     critic = nets.Critic(hidden=cfg.hidden, risk_classes=3 if cfg.risk_head_coef > 0 else 0)
     tx = _optimizer(cfg, cfg.check_batch(n))
     venv = VmapWrapper(env)
@@ -435,11 +495,20 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         k_a, k_c, k_env, key = jax.random.split(key, 4)
         obs = jnp.zeros((1, env.observation_size), jnp.float32)
         gs = jnp.zeros((1, env.global_state_size), jnp.float32)
-        params = {"actor": actor.init(k_a, obs), "critic": critic.init(k_c, gs, obs)}
+        if per_agent:
+            a_params = jax.vmap(actor.init, in_axes=(0, None))(jax.random.split(k_a, n), obs)
+        else:
+            a_params = actor.init(k_a, obs)
+        params = {"actor": a_params, "critic": critic.init(k_c, gs, obs)}
         if hooks.aux_params is not None:
             params["aux"] = hooks.aux_params
         es = v_reset(jax.random.split(k_env, cfg.num_envs))
-        opt_state = tx.init(params)
+        if not per_agent:
+            opt_state = tx.init(params)
+        else:
+            opt_state = {"critic": tx.init(params["critic"])}
+            if cfg.algo == "happo":
+                opt_state["actor"] = jax.vmap(tx.init)(a_params)
         if cfg.obs_norm:
             params[STATS_KEY] = {
                 "obs": RunningMoments.init(env.observation_size, cfg.obs_norm_std_min).update(es.obs),
@@ -451,7 +520,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     def rollout_step(carry, _):
         params, vn, s, key, pool, pool_index = carry
         key, k = jax.random.split(key)
-        mean, log_std = actor.apply(params["actor"], inputs(params, s.obs)[0])
+        mean, log_std = policy(params["actor"], inputs(params, s.obs)[0])
         u, act, logp = nets.sample_squashed(k, mean, log_std)
         if hooks.action_filter is not None:
             act = hooks.action_filter(act, s)
@@ -510,8 +579,11 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
                       log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv),
                       target=flat(ret), status=flat(bt(traj.status)), next_status=flat(bt(traj.next_status)))
         key, k = jax.random.split(key)
-        params, opt_state, info = ppo_update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k,
-                                             hooks.aux_loss)
+        if per_agent:
+            params, opt_state, info = happo.update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k, n)
+        else:
+            params, opt_state, info = ppo_update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k,
+                                                 hooks.aux_loss)
         if cfg.obs_norm:
             st = params[STATS_KEY]
             params = {**params, STATS_KEY: {"obs": st["obs"].update(traj.obs),
@@ -546,7 +618,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     def act(params, obs, key=None, deterministic=True):
         """tanh(mean), or a squashed sample with ``key`` where ``deterministic`` is False (a
         Python bool or a traced bool: one actor evaluation either way)."""
-        mean, log_std = actor.apply(params["actor"], inputs(params, obs)[0])
+        mean, log_std = policy(params["actor"], inputs(params, obs)[0])
         if key is None or deterministic is True:
             return jnp.tanh(mean)
         return jnp.where(deterministic, jnp.tanh(mean), nets.sample_squashed(key, mean, log_std)[1])

@@ -26,6 +26,9 @@ from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, make_tr
 LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return_eval", "completion_rate",
             "episode_entangled", "idle_rate", "step_reward", "loss", "pg_loss", "value_loss", "entropy", "approx_kl",
             "clip_frac", "grad_norm", "log_std", "nonfinite_steps", "reset_pool_reused", "risk_head_loss")
+# HAPPO / HATRPO's own metrics (algos.happo): the critic's loss, the mean M-factor and ratio, and
+# HATRPO's line-search outcome
+TRUST_REGION_KEYS = ("critic_loss", "factor_mean", "ratio_mean", "accepted", "kl", "surrogate_gain", "step_fraction")
 
 
 @dataclasses.dataclass
@@ -119,7 +122,7 @@ def seed_keys(rcfg: RunConfig) -> jax.Array:
 
 
 def _rows(metrics: dict) -> list[dict]:
-    keys = LOG_KEYS + tuple(k for k in SAFETY_KEYS if k in metrics)
+    keys = tuple(k for k in LOG_KEYS + TRUST_REGION_KEYS + SAFETY_KEYS if k in metrics)  # the algorithm's own
     m = {k: np.asarray(metrics[k]) for k in keys}
     s, n = m["update"].shape
     rows = []
