@@ -191,39 +191,32 @@ class TargetEnv:
 
 
 @pytest.mark.parametrize("algo", ["happo", "hatrpo"])
-def test_each_learns_a_small_continuous_task(algo):
+def test_each_learns_a_small_continuous_task_and_resumes_exactly(tmp_path, algo):
+    from tamarl_jax.train import checkpoint as ckpt
+
     cfg = M.MAPPOConfig.for_algo(algo, num_envs=16, rollout_len=8, minibatch_size=64, hidden=(16,), lr=3e-3,
                                  obs_norm=False, reset_pool=4)
     tr = M.make_train(cfg, env=TargetEnv())
-    ts = tr.init(jax.random.PRNGKey(0))
+    chunk = jax.jit(lambda t: tr.train_chunk(t, 10))
+    ts0 = tr.init(jax.random.PRNGKey(0))
     obs = jnp.stack([jnp.stack([c, jnp.ones_like(c) * (j == 0), jnp.ones_like(c) * (j == 1)], -1)
                      for j, c in enumerate(jnp.linspace(-0.8, 0.8, 17)[:, None].repeat(2, 1).T)], 1)
     score = lambda p: float(jnp.mean(-jnp.square(tr.act(p, obs)[..., 0] - obs[..., 0])))
-    before = score(ts.params)
-    ts, m = jax.jit(lambda t: tr.train_chunk(t, 10))(ts)
-    after = score(ts.params)
+    before = score(ts0.params)
+    ts1, m = chunk(ts0)
+    after = score(ts1.params)
     assert np.all(np.isfinite(np.asarray(m["loss"])))
     # untrained: about -mean(c^2) = -0.24 on this grid of targets (-0.2416 measured); after 10
     # updates (1,280 env steps) -0.0031 (HAPPO) and -0.0076 (HATRPO), 1.3 % and 3.1 % of it
     assert before < -0.22, before
     assert after > 0.1 * before, (before, after)
-
-
-@pytest.mark.parametrize("algo", ["happo", "hatrpo"])
-def test_a_checkpointed_and_resumed_run_equals_the_uninterrupted_one(tmp_path, algo):
-    from tamarl_jax.train import checkpoint as ckpt
-
-    cfg = M.MAPPOConfig.for_algo(algo, num_envs=4, rollout_len=4, minibatch_size=16, hidden=(8,), reset_pool=2)
-    tr = M.make_train(cfg, env=TargetEnv())
-    chunk = jax.jit(lambda t: tr.train_chunk(t, 2))
-    ts = tr.init(jax.random.PRNGKey(3))
-    straight = chunk(chunk(ts)[0])[0]
-    mgr = ckpt.manager(str(tmp_path / "ck"))
-    ckpt.save(mgr, 2, chunk(ts)[0], {"update": 2})
-    restored, _, step = ckpt.restore(str(tmp_path / "ck"), jax.eval_shape(tr.init, jax.random.PRNGKey(3)))
-    assert step == 2
-    resumed = chunk(restored)[0]
-    for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed)):
+    # a checkpoint of the state after 10 updates, restored and trained on, equals the
+    # uninterrupted run bit for bit (per-arm parameters, the per-arm and critic optimiser states)
+    straight = chunk(ts1)[0]
+    ckpt.save(ckpt.manager(str(tmp_path / "ck")), 10, ts1, {"update": 10})
+    restored, _, step = ckpt.restore(str(tmp_path / "ck"), jax.eval_shape(tr.init, jax.random.PRNGKey(0)))
+    assert step == 10
+    for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(chunk(restored)[0])):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 

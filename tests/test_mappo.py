@@ -122,7 +122,7 @@ def test_config_presets_and_batch_divisibility():
     ta = MAPPOConfig.for_algo("ta_mappo")
     assert ta.topology_state and ta.topology_reward and ta.dynamic_discount
     with pytest.raises(ConfigError, match="algo"):
-        MAPPOConfig.for_algo("happo")
+        MAPPOConfig.for_algo("qmix")
     cfg = MAPPOConfig(num_envs=3, rollout_len=5, minibatch_size=128)
     with pytest.raises(ConfigError, match="mappo.minibatch_size must divide .* = 60"):
         cfg.check_batch(4)

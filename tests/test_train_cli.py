@@ -223,8 +223,8 @@ def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
     assert main(["train", "--config", str(tmp_path / "missing.yaml")]) == 2
     assert "config file not found" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        main(["train", "--config", TINY, "--algo", "happo"])
-    assert "invalid choice: 'happo'" in capsys.readouterr().err
+        main(["train", "--config", TINY, "--algo", "qmix"])
+    assert "invalid choice: 'qmix'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["train", "--config", TINY, "--seeds", "0"])
     assert "--seeds must be a positive integer" in capsys.readouterr().err
