@@ -47,14 +47,15 @@ def split_top(text: str) -> list[str]:
 
 
 def _number(text: str):
-    """An int or float where ``text`` is one ("1e-3" included, which YAML reads as a string),
-    else ``text`` parsed as YAML (lists, booleans, strings)."""
-    for kind in (int, float):
+    """``text`` parsed as YAML (numbers, lists, booleans, strings), with the floats that YAML 1.1
+    reads as strings ("1e-3", no dot) read as floats."""
+    value = yaml.safe_load(text)
+    if isinstance(value, str):
         try:
-            return kind(text)
+            return float(value)
         except ValueError:
-            pass
-    return yaml.safe_load(text)
+            return value
+    return value
 
 
 def parse_variant(text: str, mcfg, rcfg):

@@ -264,7 +264,10 @@ def test_scripted_baseline_evaluation_matches_a_direct_rollout(simple_reach_stat
     from tamarl_jax.envs import scripted
     from tamarl_jax.train.evaluate import evaluate_scripted
 
+    from tamarl_jax.algos.mappo import ALGOS
+
     assert cli.BASELINES == scripted.BASELINES
+    assert set(cli.ALGOS) == set(ALGOS)  # the CLI's copy of the algorithm names
     for name in scripted.BASELINES:
         env_b, _ = scripted.make_baseline(name, "simple")
         assert env_b.cfg.schedule.rule == ("nearest" if name == "reach" else name)

@@ -91,7 +91,9 @@ def gaussian_kl(mean_old, log_std_old, mean, log_std) -> jax.Array:
 
 def trpo_step(cfg, actor: nets.Actor, p_old, obs, u, logp_old, adv, factor):
     """One HATRPO step of one agent (see the module docstring) on its transitions (obs (B, O),
-    u (B, A), logp_old (B,), adv (B,), factor (B,)); returns (params, info)."""
+    u (B, A), logp_old (B,), adv (B,), factor (B,)); returns (params, info). The line search
+    evaluates all ``ls_steps`` fractions at once (``vmap``, static shapes) and takes the first
+    that qualifies, which is the step a sequential search would stop at."""
     flat0, unravel = ravel_pytree(p_old)
     mean_old, log_std_old = jax.lax.stop_gradient(actor.apply(p_old, obs))
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
