@@ -38,7 +38,9 @@ from flax import struct
 
 from tamarl_jax.algos import networks as nets
 from tamarl_jax.algos.gae import gae
+from tamarl_jax.algos.losses import clipped_surrogate
 from tamarl_jax.algos.obs_norm import RunningMoments
+from tamarl_jax.algos.scheduler import CARRY_KEY, Scheduler, SchedulerConfig
 from tamarl_jax.algos.value_norm import ValueNorm
 from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper
 from tamarl_jax.safety import SafetyConfig, make_layer, safety_metrics
@@ -104,6 +106,12 @@ class MAPPOConfig:
     product; ls_steps / ls_backtrack / ls_accept_ratio: the line search's fractions
     ls_backtrack^j, j < ls_steps, and the least ratio of the surrogate's gain to its linear
     prediction (HARL's defaults).
+    scheduler: who assigns processes to arms (``algos.scheduler.SchedulerConfig``; a YAML
+    ``scheduler:`` section): the environment's greedy rule, or the learned LSTM scheduler,
+    trained by its own PPO update in the same program (rollout_len must then be a multiple of
+    the scenario's schedule.control_steps). dynamic_concurrency: eq. 27's cap on busy arms from
+    the braid length (the environment's ``concurrency``), for the greedy rule and the learned
+    scheduler alike.
     """
 
     algo: str = "ta_mappo"
@@ -142,6 +150,8 @@ class MAPPOConfig:
     ls_steps: int = 10
     ls_backtrack: float = 0.8
     ls_accept_ratio: float = 0.5
+    scheduler: SchedulerConfig = SchedulerConfig()
+    dynamic_concurrency: bool = False
 
     @staticmethod
     def for_algo(algo: str, **fields) -> "MAPPOConfig":
@@ -169,7 +179,8 @@ class MAPPOConfig:
         need(is_num(self.obs_norm_std_min) and 0 < self.obs_norm_std_min <= 1, "obs_norm_std_min", "in (0, 1]")
         need(isinstance(self.scenario, str) and bool(self.scenario), "scenario", "a scenario name or YAML path")
         need(isinstance(self.env_overrides, dict), "env_overrides", "a mapping of env config overrides")
-        for f in ("topology_state", "topology_reward", "dynamic_discount", "discount_per_schedule_step"):
+        for f in ("topology_state", "topology_reward", "dynamic_discount", "discount_per_schedule_step",
+                  "dynamic_concurrency"):
             need(isinstance(getattr(self, f), bool), f, "true or false")
         need(is_int(self.reset_pool) and 0 <= self.reset_pool <= 64, "reset_pool", "an integer in [0, 64]")
         for f in ("num_envs", "rollout_len", "num_updates", "epochs", "minibatch_size"):
@@ -185,6 +196,9 @@ class MAPPOConfig:
         need(is_num(self.init_log_std) and -10 < self.init_log_std < 2, "init_log_std", "in (-10, 2)")
         need(is_num(self.value_norm_beta) and 0 < self.value_norm_beta < 1, "value_norm_beta", "in (0, 1)")
         need(isinstance(self.safety, SafetyConfig), "safety", "a SafetyConfig")
+        need(isinstance(self.scheduler, SchedulerConfig), "scheduler", "a SchedulerConfig")
+        need("concurrency" not in self.env_overrides, "env_overrides",
+             "free of 'concurrency' (set mappo.dynamic_concurrency)")
         need(is_num(self.risk_head_coef) and 0 <= self.risk_head_coef <= 10, "risk_head_coef", "in [0, 10]")
         need(is_num(self.kl_threshold) and 0 < self.kl_threshold <= 1, "kl_threshold", "in (0, 1]")
         need(is_int(self.cg_iters) and 1 <= self.cg_iters <= 100, "cg_iters", "an integer in [1, 100]")
@@ -213,6 +227,9 @@ def make_env_for(config: MAPPOConfig):
     ov = dict(config.env_overrides)
     ov["topology"] = {**(ov.get("topology") or {}), "aware": config.topology_state, "reward": config.topology_reward}
     ov["obs_time_left"] = config.time_limit == "terminal"
+    ov["concurrency"] = config.dynamic_concurrency
+    if config.scheduler.learned:
+        ov["schedule"] = {**(ov.get("schedule") or {}), "rule": "external"}
     return make_env(config.scenario, **ov)
 
 
@@ -235,7 +252,9 @@ class Transition:
     gamma (E,) discount of the step, bootstrap (E, N) gamma * V(final pre-reset state) on
     truncated steps (else 0; 0 where non-finite; such steps, from a NaN physics step, are counted
     in the ``nonfinite_steps`` metric), status (E,) topology status of s_t, next_status (E,) that
-    of s_t+1 (the final, pre-reset state where the episode ended).
+    of s_t+1 (the final, pre-reset state where the episode ended). With the learned scheduler,
+    sched: its ``scheduler.Record`` of the step (decided before the arms act) and sched_reward
+    (E,) the step's scheduler reward (eq. 25, non-finite entries 0); None otherwise.
     """
 
     obs: jax.Array
@@ -250,6 +269,8 @@ class Transition:
     bootstrap: jax.Array
     status: jax.Array
     next_status: jax.Array
+    sched: Any = None
+    sched_reward: Any = None
 
 
 @struct.dataclass
@@ -269,7 +290,9 @@ class Batch:
 
 @struct.dataclass
 class TrainState:
-    """Everything a training run carries between updates (one seed; vmapped for several)."""
+    """Everything a training run carries between updates (one seed; vmapped for several).
+    ``sched``: the learned scheduler's optimiser state and return moments (its parameters are
+    ``params["scheduler"]``, its LSTM carry ``env_state.info["scheduler_carry"]``), else None."""
 
     params: dict
     opt_state: Any
@@ -278,8 +301,11 @@ class TrainState:
     key: jax.Array
     update: jax.Array
     env_steps: jax.Array
+    sched: Any = None
 
 
+# the learned scheduler's episode metrics: its return (eq. 25) and its rejected choices (0 by construction)
+SCHEDULER_EPISODE_KEYS = ("scheduler_return", "scheduler_rejected")
 SAFETY_KEYS = ("safety_intervention_rate", "safety_correction", "safety_violation_steps", "safety_qp_fallbacks")
 EPISODE_KEYS = ("episode_return", "episode_return_eval", "completion_rate", "episode_entangled", "idle_rate",
                 "c1_violations", "c2_limited", "c3_violations")
@@ -294,7 +320,10 @@ class Trainer:
     obs, key, deterministic) -> actions (..., A). The pieces of one update, for tests and other
     algorithms: collect(state) -> (Transition stacked (T, E, ...), episode sums, final env
     state, next key, pool index); advantages(params, value_norm, traj, final env state) ->
-    (GAE advantages, returns), both (T, E, N).
+    (GAE advantages, returns), both (T, E, N). schedule(params, brax state, key,
+    deterministic) -> state: the learned scheduler's decision on one environment (a no-op off
+    decision points), None with the greedy rule; schedule_init(state) -> state with the
+    scheduler's initial carry.
     """
 
     config: MAPPOConfig
@@ -305,6 +334,8 @@ class Trainer:
     act: Callable
     collect: Callable
     advantages: Callable
+    schedule: Optional[Callable] = None
+    schedule_init: Optional[Callable] = None
 
 
 def _optimizer(cfg: MAPPOConfig, n_minibatches: int = 1) -> optax.GradientTransformation:
@@ -319,16 +350,13 @@ def _optimizer(cfg: MAPPOConfig, n_minibatches: int = 1) -> optax.GradientTransf
 STATS_KEY = "obs_norm"
 
 
+SCHEDULER_KEY = "scheduler"
+
+
 def trainable(params: dict) -> dict:
-    """The optimised part of ``params`` (everything but the input-normalisation moments)."""
-    return {k: v for k, v in params.items() if k != STATS_KEY}
-
-
-def clipped_surrogate(ratio: jax.Array, adv: jax.Array, clip_eps: float, factor=1.0) -> jax.Array:
-    """PPO's clipped objective to minimise, -mean(factor * min(r A, clip(r, 1 - eps, 1 + eps) A)),
-    with the advantages A normalised over the minibatch; ``factor`` is HAPPO's M (1 for PPO)."""
-    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-    return -jnp.mean(factor * jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * adv))
+    """The part of ``params`` the arms' optimiser trains (everything but the input-normalisation
+    moments and the learned scheduler, which has its own update)."""
+    return {k: v for k, v in params.items() if k not in (STATS_KEY, SCHEDULER_KEY)}
 
 
 def value_loss(params: dict, cfg: MAPPOConfig, critic: nets.Critic, vn: ValueNorm, mb: Batch) -> tuple[jax.Array, dict]:
@@ -409,13 +437,10 @@ def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: opt
     """``epochs`` shuffled passes of minibatch Adam steps on ``batch``; returns (params,
     opt_state, metrics averaged over all minibatch steps). ``vn`` must already include the
     batch's targets."""
-    stats = params.get(STATS_KEY)
     loss = lambda p, mb: ppo_loss(p, cfg, actor, critic, vn, mb, aux_loss)
-    params, opt_state, info = minibatch_epochs(loss, tx, trainable(params), opt_state, batch, key, cfg.epochs,
-                                               cfg.minibatch_size)
-    if stats is not None:
-        params = {**params, STATS_KEY: stats}
-    return params, opt_state, jax.tree.map(jnp.mean, info)
+    new, opt_state, info = minibatch_epochs(loss, tx, trainable(params), opt_state, batch, key, cfg.epochs,
+                                            cfg.minibatch_size)
+    return {**params, **new}, opt_state, jax.tree.map(jnp.mean, info)
 
 
 def step_discount(cfg: MAPPOConfig, status: jax.Array, topo_cfg, control_steps: int) -> jax.Array:
@@ -461,6 +486,10 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     control_steps = getattr(getattr(getattr(env, "cfg", None), "schedule", None), "control_steps", 1)
     v_reset = auto.reset
     safety_layer = jax.vmap(make_layer(env, cfg.safety)) if cfg.safety.enabled else None
+    sched = Scheduler(env, cfg.scheduler) if cfg.scheduler.learned else None
+    if sched is not None and cfg.rollout_len % control_steps:
+        raise ConfigError(f"mappo.rollout_len must be a multiple of schedule.control_steps = {control_steps} with the "
+                          f"learned scheduler (its decisions fall on schedule-step boundaries), got {cfg.rollout_len}")
 
     def v_step(s, act, pool, pool_index):
         """Auto-resetting step of the batch of envs (from ``pool`` when ``cfg.reset_pool``) that
@@ -491,6 +520,15 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     def values(params, vn, gs, obs):
         return vn.denormalize(raw_values(params, gs, obs))
 
+    def gs_norm(params):
+        """The scheduler's input normalisation: the critic's global-state moments (identity without obs_norm)."""
+        st = params.get(STATS_KEY)
+        return (lambda g: g) if st is None else st["global_state"].normalize
+
+    def schedule(params, state, key=None, deterministic=False):
+        """The learned scheduler's decision on one environment's brax state (see ``Scheduler.decide``)."""
+        return sched.decide(params[SCHEDULER_KEY], gs_norm(params), state, key, deterministic)[0]
+
     def init(key: jax.Array) -> TrainState:
         k_a, k_c, k_env, key = jax.random.split(key, 4)
         obs = jnp.zeros((1, env.observation_size), jnp.float32)
@@ -514,12 +552,22 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
                 "obs": RunningMoments.init(env.observation_size, cfg.obs_norm_std_min).update(es.obs),
                 "global_state": RunningMoments.init(env.global_state_size, cfg.obs_norm_std_min).update(
                     es.info["global_state"])}
+        sched_state = None
+        if sched is not None:
+            params[SCHEDULER_KEY], sched_state = sched.init(jax.random.fold_in(k_a, 1))
+            es = sched.with_carry(es)
         return TrainState(params=params, opt_state=opt_state, value_norm=ValueNorm.init(cfg.value_norm_beta),
-                          env_state=es, key=key, update=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
+                          env_state=es, key=key, update=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
+                          sched=sched_state)
 
     def rollout_step(carry, _):
         params, vn, s, key, pool, pool_index = carry
         key, k = jax.random.split(key)
+        rec = None
+        if sched is not None:
+            key, k_s = jax.random.split(key)
+            s, rec = jax.vmap(sched.decide, in_axes=(None, None, 0, 0))(
+                params[SCHEDULER_KEY], gs_norm(params), s, jax.random.split(k_s, cfg.num_envs))
         mean, log_std = policy(params["actor"], inputs(params, s.obs)[0])
         u, act, logp = nets.sample_squashed(k, mean, log_std)
         if hooks.action_filter is not None:
@@ -537,11 +585,20 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
         boot = jnp.where(jnp.isfinite(boot), boot, 0.0)
+        s_rew = None
+        if sched is not None:
+            s_rew = s2.info["scheduler_reward"]
+            bad = bad | ~jnp.isfinite(s_rew)
+            s_rew = jnp.where(jnp.isfinite(s_rew), s_rew, 0.0)
         tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
-                        done=s2.done, gamma=gamma, bootstrap=boot, status=status, next_status=next_status)
+                        done=s2.done, gamma=gamma, bootstrap=boot, status=status, next_status=next_status,
+                        sched=rec, sched_reward=s_rew)
         ep_done = s2.info["episode_done"]
         ep = {k_: jnp.sum(ep_done * s2.info["episode_metrics"][k_]) for k_ in EPISODE_KEYS}
         ep["episode_entangle_events"] = jnp.sum(ep_done * s2.info["episode_metrics"]["episode_entangle_events"])
+        if sched is not None:
+            for k_ in SCHEDULER_EPISODE_KEYS:
+                ep[k_] = jnp.sum(ep_done * s2.info["episode_metrics"][k_])
         ep["episodes"] = jnp.sum(ep_done)
         ep["step_reward"] = jnp.mean(reward)
         ep["nonfinite_steps"] = jnp.sum(bad)
@@ -584,6 +641,17 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         else:
             params, opt_state, info = ppo_update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k,
                                                  hooks.aux_loss)
+        sched_state = ts.sched
+        if sched is not None:
+            # before the input moments move: the scheduler's replay must see the rollout's inputs
+            norm = gs_norm(params)
+            last = jax.vmap(sched.value, in_axes=(None, None, 0))(params[SCHEDULER_KEY], norm, es)
+            s_gamma = step_discount(cfg, traj.status, topo_cfg, control_steps) ** control_steps
+            s_params, sched_state, s_info = sched.update(
+                params[SCHEDULER_KEY], ts.sched, norm, ts.env_state.info[CARRY_KEY], traj.sched, traj.sched_reward,
+                traj.done, s_gamma, last, cfg.gae_lambda)
+            params = {**params, SCHEDULER_KEY: s_params}
+            info = {**info, **s_info}
         if cfg.obs_norm:
             st = params[STATS_KEY]
             params = {**params, STATS_KEY: {"obs": st["obs"].update(traj.obs),
@@ -606,7 +674,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
                        update=ts.update + 1,
                        value_mean=vn.stats()[0], value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]))
         ts = ts.replace(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,
-                        update=ts.update + 1, env_steps=steps)
+                        update=ts.update + 1, env_steps=steps, sched=sched_state)
         return ts, metrics
 
     def train_chunk(ts: TrainState, n_updates: int):
@@ -624,4 +692,5 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         return jnp.where(deterministic, jnp.tanh(mean), nets.sample_squashed(key, mean, log_std)[1])
 
     return Trainer(config=cfg, env=env, init=init, train_chunk=train_chunk, train=train, act=act, collect=collect,
-                   advantages=advantages)
+                   advantages=advantages, schedule=None if sched is None else schedule,
+                   schedule_init=None if sched is None else sched.with_carry)

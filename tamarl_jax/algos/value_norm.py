@@ -25,11 +25,20 @@ class ValueNorm:
         z = jnp.zeros((), jnp.float32)
         return ValueNorm(mean=z, mean_sq=z, debias=z, beta=beta)
 
-    def update(self, x: jax.Array) -> "ValueNorm":
-        """Moments after one batch of targets ``x`` (any shape)."""
+    def update(self, x: jax.Array, weight: jax.Array | None = None) -> "ValueNorm":
+        """Moments after one batch of targets ``x`` (any shape); with ``weight`` (0/1, the shape
+        of ``x``) only the entries of weight 1 count, and a batch without any changes nothing."""
         b = self.beta
-        return self.replace(mean=b * self.mean + (1 - b) * jnp.mean(x),
-                            mean_sq=b * self.mean_sq + (1 - b) * jnp.mean(jnp.square(x)),
+        if weight is None:
+            m1, m2 = jnp.mean(x), jnp.mean(jnp.square(x))
+        else:
+            w = jnp.asarray(weight, x.dtype)
+            n = jnp.sum(w)
+            m1 = jnp.sum(w * x) / jnp.maximum(n, 1.0)
+            m2 = jnp.sum(w * jnp.square(x)) / jnp.maximum(n, 1.0)
+            b = jnp.where(n > 0, b, 1.0)  # no entries: the moments stay
+        return self.replace(mean=b * self.mean + (1 - b) * m1,
+                            mean_sq=b * self.mean_sq + (1 - b) * m2,
                             debias=b * self.debias + (1 - b))
 
     def stats(self) -> tuple[jax.Array, jax.Array]:

@@ -4,9 +4,12 @@ One ``step`` is one control step: the rod physics advances 1 / control_hz s unde
 actions (N, action_size) in [-1, 1]; the topology (Lk matrix, writhes, braid scanner on the arm
 tips, TP, status) is recomputed; every ``schedule.control_steps`` control steps one schedule step
 ends: processes whose assigned arm held its tip within ``target_tolerance`` of the target for the
-whole schedule step advance, and the scheduler (the greedy nearest-free-arm rule, or a learned
-scheduler through ``step_scheduled``) assigns ready processes to free arms. The episode ends when
-every process is done or after ``schedule.time_window`` schedule steps.
+whole schedule step advance, and the built-in scheduler (``schedule.rule``: the greedy
+nearest-free-arm rule or one of its variants) assigns ready processes to free arms. With rule
+"external" nothing is assigned there: a scheduler policy reads ``scheduler_view`` at each
+decision point (a state at a schedule-step boundary, t % control_steps == 0, the reset state
+included) and assigns through ``assign`` before the arms act. The episode ends when every
+process is done or after ``schedule.time_window`` schedule steps.
 
 The brax ``State`` carries ``obs`` (N, local_size) per-arm observations, ``reward`` the mean arm
 training reward, ``done``; ``info`` holds the multi-agent view (per-arm rewards, the global
@@ -32,6 +35,24 @@ from tamarl_jax.envs.layout import Layout, mount_positions, n_obstacle_slots, sa
 from tamarl_jax.envs.metrics import EpisodeStats, step_metrics, update_stats
 from tamarl_jax.envs.reach import ReachTable, reach_error, reach_table
 from tamarl_jax.envs.rules import crossing_paths, shape_conflicts
+
+
+@struct.dataclass
+class SchedulerView:
+    """What a scheduler policy sees in one state (one environment; K tasks, N arms).
+
+    decide: () bool, the state is a decision point (t % control_steps == 0): an assignment made
+    now holds for the coming schedule step. mask: (K, N + 1) bool legal choices
+    (``ArmsEnv.scheduler_mask``; column 0, wait, always legal). budget: () int32 arms that may
+    still be given a process (eq. 27's cap, or N without it, minus the busy arms). pairs:
+    (K, N, 3) float32 per (task, arm): tip-target distance / arm length, tanh(reach error /
+    target tolerance), and the task's work left (1 - its TP progress fraction).
+    """
+
+    decide: jax.Array
+    mask: jax.Array
+    budget: jax.Array
+    pairs: jax.Array
 
 
 @struct.dataclass
@@ -141,8 +162,10 @@ class ArmsEnv(Env):
         tasks = T.init_state(self.spec, self.n_arms)
         tips = rod.x[:, -1]
         braid = topo.braid_init(tips, capacity=self.cfg.topology.braid_capacity, angle=self.braid_angle)
-        n_conc = self._n_concurrent(braid)
-        tasks, _ = T.apply_schedule(tasks, self.spec, self.greedy(tasks, layout, tips, n_conc, rod.x), n_concurrent=n_conc)
+        if self.cfg.schedule.rule != "external":
+            n_conc = self._n_concurrent(braid)
+            tasks, _ = T.apply_schedule(tasks, self.spec, self.greedy(tasks, layout, tips, n_conc, rod.x),
+                                        n_concurrent=n_conc)
         feats = topo.topo_features(rod.x, braid.length, self.topo_cfg)
         s = EnvState(rod=rod, layout=layout, tasks=tasks, braid=braid, topo=feats,
                      held=jnp.ones((self.n_arms,), bool), dist=self._dist(tasks, layout, tips),
@@ -177,13 +200,55 @@ class ArmsEnv(Env):
         return T.greedy_schedule(tasks, self.spec, tips, layout.targets, n_concurrent=n_concurrent, cost=cost)
 
     def _n_concurrent(self, braid):
-        """Eq. 27's cap on busy arms from |Br| when ``concurrency`` is on (with topology.aware), else None."""
-        c = self.cfg
-        return topo.n_concurrent(braid.length, self.topo_cfg) if c.topology.aware and c.concurrency else None
+        """Eq. 27's cap on busy arms from |Br| when ``concurrency`` is on, else None."""
+        return topo.n_concurrent(braid.length, self.topo_cfg) if self.cfg.concurrency else None
+
+    def reachable(self, layout: Layout) -> jax.Array:
+        """(K, N) bool: arm j's reach table has a tip within ``target_tolerance`` of task k's target."""
+        return reach_error(self.reach, layout.mounts, layout.targets) <= self.cfg.target_tolerance
 
     def scheduler_mask(self, s: EnvState) -> jax.Array:
-        """(K, N + 1) legal scheduler choices (C4 / C5); column 0 (wait) is always legal."""
-        return T.scheduler_mask(s.tasks, self.spec, self.n_arms)
+        """(K, N + 1) legal scheduler choices; column 0 (wait) is always legal. Arm j may take
+        task k's process when the process is ready and unassigned (C4), the arm is free (C5), fewer
+        than eq. 27's cap are busy (with ``concurrency``) and the arm can reach the target
+        (``reachable``)."""
+        return T.scheduler_mask(s.tasks, self.spec, self.n_arms, n_concurrent=self._n_concurrent(s.braid),
+                                pair_ok=self.reachable(s.layout))
+
+    def decision_point(self, s: EnvState) -> jax.Array:
+        """() bool: ``s`` is at a schedule-step boundary (t % control_steps == 0, the reset state included)."""
+        return (s.t % self.cfg.schedule.control_steps) == 0
+
+    def scheduler_view(self, s: EnvState) -> SchedulerView:
+        """The scheduler's view of env state ``s`` (see ``SchedulerView``)."""
+        tips = s.rod.x[:, -1]
+        tgt = s.layout.targets
+        dist = jnp.linalg.norm(tgt[:, None] - tips[None], axis=-1) / self.p.length
+        err = jnp.tanh(reach_error(self.reach, s.layout.mounts, tgt) / self.cfg.target_tolerance)
+        left = jnp.broadcast_to((1.0 - T.progress(s.tasks, self.spec))[:, None], dist.shape)
+        pairs = jnp.stack([dist, err, left], axis=-1).astype(jnp.float32)
+        return SchedulerView(decide=self.decision_point(s), mask=self.scheduler_mask(s),
+                             budget=T.busy_budget(s.tasks, self._n_concurrent(s.braid)), pairs=pairs)
+
+    def assign(self, state: State, scheduler_action: jax.Array) -> State:
+        """The state after a scheduler policy's action (K,) int32 (0 = wait, j + 1 = arm j) at a
+        decision point: accepted choices set the allocation, and the observations, global state,
+        mask and tip-target distances follow it. Choices outside ``scheduler_mask`` (or any
+        non-wait choice off a decision point) are rejected, changing nothing, and counted in
+        ``metrics["scheduler_rejected"]``. Meant for ``schedule.rule`` "external"."""
+        s: EnvState = state.pipeline_state
+        act = jnp.asarray(scheduler_action, jnp.int32)
+        decide = self.decision_point(s)
+        off = jnp.sum((act != 0) & ~decide).astype(jnp.int32)
+        act = jnp.where(decide, act, 0)
+        tasks, n_rej = T.apply_schedule(s.tasks, self.spec, act, n_concurrent=self._n_concurrent(s.braid),
+                                        pair_ok=self.reachable(s.layout))
+        tasks = tasks.replace(n_rejected=tasks.n_rejected + off)
+        stats = s.stats.replace(rejected=s.stats.rejected + n_rej + off)
+        new = s.replace(tasks=tasks, dist=self._dist(tasks, s.layout, s.rod.x[:, -1]), stats=stats)
+        info = {**state.info, "global_state": O.global_state(self, new), "scheduler_mask": self.scheduler_mask(new)}
+        metrics = {**state.metrics, "scheduler_rejected": stats.rejected.astype(jnp.float32)}
+        return state.replace(pipeline_state=new, obs=O.local_observations(self, new), info=info, metrics=metrics)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One control step with the greedy scheduler."""
@@ -214,18 +279,22 @@ class ArmsEnv(Env):
         adv_tasks, adv = T.advance(s.tasks, self.spec, at_target)
         tasks = jax.tree.map(lambda a, b: jnp.where(boundary, a, b), adv_tasks, s.tasks)
         n_conc = self._n_concurrent(braid)
-        if sched is None:
-            sched_act = self.greedy(tasks, s.layout, tips, n_conc, rod.x)
-        else:
+        if sched is not None:
             sched_act = jnp.asarray(sched, jnp.int32)
-        sched_tasks, n_rej = T.apply_schedule(tasks, self.spec, sched_act, n_concurrent=n_conc)
+        elif cfg.schedule.rule == "external":
+            sched_act = jnp.zeros((self.spec.n_tasks,), jnp.int32)
+        else:
+            sched_act = self.greedy(tasks, s.layout, tips, n_conc, rod.x)
+        sched_tasks, n_rej = T.apply_schedule(tasks, self.spec, sched_act, n_concurrent=n_conc,
+                                              pair_ok=self.reachable(s.layout))
         tasks = jax.tree.map(lambda a, b: jnp.where(boundary, a, b), sched_tasks, tasks)
         n_proc = jnp.where(boundary, adv.n_processes_done, 0)
         n_task = jnp.where(boundary, adv.n_tasks_done, 0)
         work = jnp.where(boundary, adv.work, 0)
         all_done = jnp.all(tasks.current >= jnp.asarray(self.spec.n_processes))
         held = jnp.where(boundary, jnp.ones_like(held), held)
-        idle = T.idle_arms(tasks, self.spec, self.n_arms)
+        # idle arm-steps are counted on the allocation the arms work under during the step
+        idle = T.idle_arms(s.tasks, self.spec, self.n_arms)
         unsafe = self._unsafe_fraction(rod, s.layout)
         w = cfg.reward
         terms = R.compute(w, topology_reward=cfg.topology.reward, a3=self.topo_cfg.a3, lk_safe=cfg.topology.lk_safe,

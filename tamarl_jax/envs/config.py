@@ -17,7 +17,7 @@ import yaml
 CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")  # package data
 
 
-SCHEDULER_RULES = ("nearest", "no_cross", "shape_check")
+SCHEDULER_RULES = ("nearest", "no_cross", "shape_check", "external")
 
 
 class ConfigError(ValueError):
@@ -58,7 +58,9 @@ class ScheduleConfig:
     footprint: a busy arm's mount-to-target segment, an idle arm's mount-to-tip segment), or
     "shape_check" (the same, but the arm is not eligible when the static shape it would hold at
     the target comes within ``clearance`` m of another arm or links with it by |Lk| >=
-    ``lk_max``: busy arms at their own targets' static shapes, idle arms where they are)."""
+    ``lk_max``: busy arms at their own targets' static shapes, idle arms where they are), or
+    "external" (no built-in assignment: a scheduler policy assigns through ``ArmsEnv.assign`` at
+    each schedule-step boundary, the learned scheduler of ``algos.scheduler``)."""
 
     control_steps: int = 4
     time_window: int = 80
@@ -117,7 +119,8 @@ class EnvConfig:
     ``target_cross_spread`` rad, and taken from the reach-table entries that reach past that
     mount, so the work point lies beside or behind the neighbour (components reached between
     other arms, as in an engine compartment).
-    ``concurrency`` caps the number of busy arms by eq. 27 (with ``topology.aware``).
+    ``concurrency`` caps the number of busy arms by eq. 27 (from the braid length, which is
+    tracked whether or not the observation carries it).
     ``obs_time_left``: the global state carries the time left of the window (else that entry is 0:
     a learner that bootstraps at the window end must not see it).
     ``physics`` holds physics.RodParams overrides as sorted (field, value) pairs."""

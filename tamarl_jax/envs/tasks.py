@@ -199,12 +199,14 @@ def scheduler_mask(
     n_arms: Optional[int] = None,
     arm_free: Optional[jax.Array] = None,
     n_concurrent: Optional[jax.Array] = None,
+    pair_ok: Optional[jax.Array] = None,
 ) -> jax.Array:
     """(K, N + 1) bool legal scheduler choices; column 0 (wait) is always legal.
 
     Column j + 1 is legal for task k when k has a ready, unassigned process, arm j has no process
-    and ``arm_free[j]`` (optional (N,) bool, e.g. arms held back by the safety layer), and fewer
-    than ``n_concurrent`` arms (optional, eq. 27) are busy.
+    and ``arm_free[j]`` (optional (N,) bool, e.g. arms held back by the safety layer), fewer
+    than ``n_concurrent`` arms (optional, eq. 27) are busy, and ``pair_ok[k, j]`` (optional
+    (K, N) bool, e.g. arm j can reach task k's target).
     """
     n = _n_arms(state, n_arms)
     free = state.assignment < 0
@@ -213,7 +215,17 @@ def scheduler_mask(
     if n_concurrent is not None:
         free = free & (_n_busy(state) < n_concurrent)
     arms = pending_mask(state, spec)[:, None] & free[None, :]
+    if pair_ok is not None:
+        chex.assert_shape(pair_ok, (spec.n_tasks, n))
+        arms = arms & pair_ok
     return jnp.concatenate([jnp.ones((spec.n_tasks, 1), bool), arms], axis=1)
+
+
+def busy_budget(state: TaskState, n_concurrent: Optional[jax.Array] = None) -> jax.Array:
+    """() int32 arms that may still be given a process: n_concurrent (eq. 27; the number of arms
+    without a cap) minus the busy arms, at least 0."""
+    cap = state.assignment.shape[0] if n_concurrent is None else n_concurrent
+    return jnp.maximum(jnp.asarray(cap, jnp.int32) - _n_busy(state), 0)
 
 
 def apply_schedule(
@@ -222,6 +234,7 @@ def apply_schedule(
     action: jax.Array,
     arm_free: Optional[jax.Array] = None,
     n_concurrent: Optional[jax.Array] = None,
+    pair_ok: Optional[jax.Array] = None,
 ) -> tuple[TaskState, jax.Array]:
     """Apply a scheduler action (K,) int (0 = wait, j + 1 = arm j); returns (state, n_rejected).
 
@@ -234,7 +247,7 @@ def apply_schedule(
     k = spec.n_tasks
     action = jnp.asarray(action, jnp.int32)
     chex.assert_shape(action, (k,))
-    mask = scheduler_mask(state, spec, arm_free=arm_free, n_concurrent=n_concurrent)
+    mask = scheduler_mask(state, spec, arm_free=arm_free, n_concurrent=n_concurrent, pair_ok=pair_ok)
     in_range = (action >= 1) & (action <= n)
     legal = in_range & mask[jnp.arange(k), jnp.clip(action, 0, n)]
     earlier = jnp.tril(jnp.ones((k, k), bool), -1)

@@ -1,6 +1,7 @@
 """Training-run configuration: a YAML file with ``algo``, ``scenario``, ``env`` (env config
-overrides), ``mappo`` (``MAPPOConfig`` fields), ``safety`` (``safety.SafetyConfig`` fields) and
-``run`` (``RunConfig`` fields) sections."""
+overrides), ``mappo`` (``MAPPOConfig`` fields), ``safety`` (``safety.SafetyConfig`` fields),
+``scheduler`` (``algos.scheduler.SchedulerConfig`` fields) and ``run`` (``RunConfig`` fields)
+sections."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import Any
 import yaml
 
 from tamarl_jax.algos.mappo import ALGOS, ConfigError, MAPPOConfig
+from tamarl_jax.algos.scheduler import SchedulerConfig, SchedulerConfigError
 from tamarl_jax.safety import SafetyConfig, SafetyConfigError
 
 
@@ -66,7 +68,7 @@ class RunConfig:
         return self
 
 
-TOP_KEYS = ("algo", "scenario", "env", "mappo", "safety", "run")
+TOP_KEYS = ("algo", "scenario", "env", "mappo", "safety", "scheduler", "run")
 
 
 def _fields(section: str, data: Any, cls) -> dict:
@@ -110,11 +112,14 @@ def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, upd
     try:
         if "safety" in mappo:
             raise TrainConfigError("mappo.safety is set at the top level (safety:)")
+        if "scheduler" in mappo:
+            raise TrainConfigError("mappo.scheduler is set at the top level (scheduler:)")
         safety = SafetyConfig(**_fields("safety", data.get("safety"), SafetyConfig))
+        scheduler = SchedulerConfig(**_fields("scheduler", data.get("scheduler"), SchedulerConfig))
         mcfg = MAPPOConfig.for_algo(algo, scenario=data.get("scenario", "simple"), env_overrides=env, safety=safety,
-                                    **mappo)
+                                    scheduler=scheduler, **mappo)
         rcfg = RunConfig(**run).validate()
-    except (ConfigError, SafetyConfigError) as e:
+    except (ConfigError, SafetyConfigError, SchedulerConfigError) as e:
         raise TrainConfigError(str(e)) from None
     except TypeError as e:
         raise TrainConfigError(f"bad config value: {e}") from None
@@ -167,5 +172,7 @@ def to_dict(mcfg: MAPPOConfig, rcfg: RunConfig) -> dict:
     """The config mapping that ``from_dict`` turns back into (mcfg, rcfg)."""
     m = dataclasses.asdict(mcfg)
     algo, scenario, env, safety = m.pop("algo"), m.pop("scenario"), m.pop("env_overrides"), m.pop("safety")
+    scheduler = m.pop("scheduler")
     m["hidden"] = list(m["hidden"])
-    return {"algo": algo, "scenario": scenario, "env": env, "mappo": m, "safety": safety, "run": dataclasses.asdict(rcfg)}
+    return {"algo": algo, "scenario": scenario, "env": env, "mappo": m, "safety": safety, "scheduler": scheduler,
+            "run": dataclasses.asdict(rcfg)}

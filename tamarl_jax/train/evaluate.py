@@ -25,9 +25,11 @@ def term_weights(env) -> dict:
 SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safety_qp_fallbacks")
 
 
-def _episode_fn(env, act, layouts, keys, safety=None):
+def _episode_fn(env, act, layouts, keys, safety=None, schedule=None):
     """episode(params, layout, key) -> (final metrics, stacked pipeline states) with actions
-    ``act(params, brax_state)`` passed through the safety layer of ``safety`` (a
+    ``act(params, brax_state)``, after ``schedule`` (``(init(state) -> state, decide(params,
+    state) -> state)``, the learned scheduler; None: the environment's own rule) has assigned
+    processes at each decision point, passed through the safety layer of ``safety`` (a
     ``SafetyConfig``; None or mode "off": no layer); see ``make_evaluator``. With a layer the
     metrics add ``safety_moved`` (arm-steps moved by more than epsilon, or that would have been
     in monitor mode), ``safety_correction`` (sum of the per-arm correction norms) and
@@ -40,6 +42,8 @@ def _episode_fn(env, act, layouts, keys, safety=None):
 
     def episode(params, layout, key):
         s = env.reset_to(layout, key)
+        if schedule is not None:
+            s = schedule[0](s)
         final = {k: s.metrics[k] for k in EVAL_KEYS}
         final.update({f"reward_{k}": jnp.zeros((), jnp.float32) for k in weights})
         if layer is not None:
@@ -47,6 +51,8 @@ def _episode_fn(env, act, layouts, keys, safety=None):
 
         def step(carry, _):
             s, final, seen = carry
+            if schedule is not None:
+                s = schedule[1](params, s)
             a = act(params, s)
             if layer is not None:
                 a, info = layer(a, s.pipeline_state)
@@ -80,6 +86,21 @@ def _policy(trainer):
     return act
 
 
+def _schedule(trainer):
+    """The learned scheduler's (init, decide((params, stochastic), state)) for ``_episode_fn``,
+    or None: the most likely assignment, or where ``stochastic`` one drawn with a key of the
+    episode's reset key and the step index (another stream than the arms')."""
+    if trainer.schedule is None:
+        return None
+
+    def decide(pf, s):
+        params, stochastic = pf
+        key = jax.random.fold_in(jax.random.fold_in(s.pipeline_state.key, s.pipeline_state.t), 7)
+        return trainer.schedule(params, s, key, deterministic=~stochastic)
+
+    return trainer.schedule_init, decide
+
+
 def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
     """jitted f(params batched over seeds) -> (deterministic metrics {key: (S, n_episodes)},
     stochastic metrics of the same form, stacked pipeline states (T, ...) of seed 0's
@@ -93,7 +114,8 @@ def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety.for_evaluation())
+    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety.for_evaluation(),
+                          _schedule(trainer))
 
     # the two policies as 2 n episodes of one vmap (flag per episode): one batch axis, so the
     # program compiles about as fast as a single policy's
@@ -120,7 +142,7 @@ def make_trajectory(trainer, n_episodes: int, seed: int):
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety)
+    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety, _schedule(trainer))
     l0 = jax.tree.map(lambda x: x[0], layouts)
     return jax.jit(lambda params_b: episode((jax.tree.map(lambda x: x[0], params_b), jnp.array(False)), l0, keys[0])[1])
 

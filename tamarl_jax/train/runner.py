@@ -13,7 +13,8 @@ from typing import Callable
 import jax
 import numpy as np
 
-from tamarl_jax.algos.mappo import SAFETY_KEYS, MAPPOConfig, Trainer, make_train
+from tamarl_jax.algos.mappo import SAFETY_KEYS, SCHEDULER_EPISODE_KEYS, MAPPOConfig, Trainer, make_train
+from tamarl_jax.algos.scheduler import METRIC_KEYS as SCHED_METRIC_KEYS
 from tamarl_jax.train import checkpoint as ckpt
 from tamarl_jax.train import sharding as shd
 from tamarl_jax.train import plots
@@ -29,6 +30,8 @@ LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return
 # HAPPO / HATRPO's own metrics (algos.happo): the critic's loss, the mean M-factor and ratio, and
 # HATRPO's line-search outcome
 TRUST_REGION_KEYS = ("critic_loss", "factor_mean", "ratio_mean", "accepted", "kl", "surrogate_gain", "step_fraction")
+# the learned scheduler's update and episode metrics (algos.scheduler)
+SCHEDULER_KEYS = SCHED_METRIC_KEYS + SCHEDULER_EPISODE_KEYS
 
 
 @dataclasses.dataclass
@@ -122,7 +125,7 @@ def seed_keys(rcfg: RunConfig) -> jax.Array:
 
 
 def _rows(metrics: dict) -> list[dict]:
-    keys = tuple(k for k in LOG_KEYS + TRUST_REGION_KEYS + SAFETY_KEYS if k in metrics)  # the algorithm's own
+    keys = tuple(k for k in LOG_KEYS + TRUST_REGION_KEYS + SCHEDULER_KEYS + SAFETY_KEYS if k in metrics)  # the algorithm's own
     m = {k: np.asarray(metrics[k]) for k in keys}
     s, n = m["update"].shape
     rows = []
