@@ -16,9 +16,11 @@
 #   bench/gpu_suite.sh sweep   learning per env step of variants of the CPU main job's config (2 seeds x 64 envs,
 #                              STEPS env steps per seed each, default what the CPU trains in its 8 minutes;
 #                              bench/sweep.py, BUDGET s in all)
+#   bench/gpu_suite.sh scheduler  TA-MAPPO with the greedy rule and with the learned scheduler at equal env steps
+#                              (tamarl_jax/configs/train_simple_gpu.yaml, STEPS env steps per seed each; bench/sweep.py)
 # Results go to $OUT (default ./gpu_out): JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
-# `claim` has run on one H100 (docs/training.md has the figures); `long` and `ablate` have not run on a GPU yet.
+# `claim` has run on one H100 (docs/training.md has the figures); `long`, `ablate` and `scheduler` have not run on a GPU yet.
 set -u
 OUT=${OUT:-gpu_out}
 PY=${PY:-python3}  # the interpreter that has JAX (a symlink to a venv's python would lose the venv)
@@ -122,5 +124,12 @@ sweep)
     --out "$OUT/sweep.json" --csv "$OUT/sweep.csv" > "$OUT/sweep.log" 2>&1
   grep -vE "^hardware|Warning|warn" "$OUT/sweep.log" | tail -60 | cut -c1-300
   ;;
-*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|devices|sweep" >&2; exit 2 ;;
+scheduler)
+  STEPS=${STEPS:-1638400}; BUDGET=${BUDGET:-520}
+  VARIANTS=${VARIANTS:-"base;scheduler.mode=learned"}
+  timeout "$BUDGET" "$PY" bench/sweep.py --config simple_gpu --steps "$STEPS" --eval-every 50 --variants "$VARIANTS" \
+    --out "$OUT/scheduler.json" --csv "$OUT/scheduler.csv" > "$OUT/scheduler.log" 2>&1
+  grep -vE "^hardware|Warning|warn" "$OUT/scheduler.log" | tail -40 | cut -c1-300
+  ;;
+*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|devices|sweep|scheduler" >&2; exit 2 ;;
 esac

@@ -1,7 +1,8 @@
 """Learning at equal env steps for variants of one training config (a hyperparameter sweep).
 
-Each variant is the config with some fields replaced (``mappo`` fields by name, ``run`` fields
-as ``run.<name>``; values parsed as YAML), trained for ``--steps`` env steps per seed with the
+Each variant is the config with some fields replaced (``mappo`` fields by name, ``run``,
+``scheduler`` and ``safety`` fields as ``run.<name>``, ``scheduler.<name>``, ``safety.<name>``;
+values parsed as YAML), trained for ``--steps`` env steps per seed with the
 same seeds, and evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints
 the deterministic and stochastic evaluation completion and entanglement of every variant at
 every evaluation, with the throughput, and writes them as JSON (``--out``) and CSV
@@ -61,6 +62,7 @@ def _number(text: str):
 def parse_variant(text: str, mcfg, rcfg):
     """(name, MAPPOConfig, RunConfig) of one ``field=value,...`` variant ("base": unchanged)."""
     m, r = {}, {}
+    nested = {"scheduler": {}, "safety": {}}
     for part in [p.strip() for p in split_top(text) if p.strip() and p.strip() != "base"]:
         if "=" not in part:
             raise SystemExit(f"--variants: {part!r} is not field=value")
@@ -68,11 +70,19 @@ def parse_variant(text: str, mcfg, rcfg):
         value = _number(value)
         if isinstance(value, list):
             value = tuple(value)
-        target, obj = (r, rcfg) if field.startswith("run.") else (m, mcfg)
-        field = field[4:] if field.startswith("run.") else field
+        section, _, name = field.partition(".")
+        if name and section == "run":
+            target, obj, field = r, rcfg, name
+        elif name and section in nested:
+            target, obj, field = nested[section], getattr(mcfg, section), name
+        else:
+            target, obj = m, mcfg
         if not hasattr(obj, field):
             raise SystemExit(f"--variants: unknown field {field!r} of {type(obj).__name__}")
         target[field] = value
+    for section, fields in nested.items():
+        if fields:
+            m[section] = dataclasses.replace(getattr(mcfg, section), **fields)
     mcfg = dataclasses.replace(mcfg, **m).validate()
     rcfg = dataclasses.replace(rcfg, **r)
     rcfg.validate()
@@ -114,7 +124,9 @@ def main(argv=None) -> None:
             mean = lambda k: float(np.mean([float(e[k]) for e in es]))
             curve.append({"variant": name, "update": u, "env_steps_per_seed": u * per_update,
                           "completion_det": mean("completion_rate"), "completion_sto": mean("stochastic_completion_rate"),
-                          "entangled_det": mean("entanglement_rate"), "entangled_sto": mean("stochastic_entanglement_rate")})
+                          "entangled_det": mean("entanglement_rate"), "entangled_sto": mean("stochastic_entanglement_rate"),
+                          "idle_det": mean("idle_rate"), "reward_det": mean("eval_reward"),
+                          "completion_det_seeds": " ".join(f"{float(e['completion_rate']):.1f}" for e in es)})
         rows.extend(curve)
         runs.append({"variant": name, "updates": updates, "wall_s": wall, "final": curve[-1]})
         print(f"{name}: {updates} updates, {wall:.0f} s in all ({rcfg.seeds * updates * per_update / wall:,.0f} env "
@@ -122,14 +134,14 @@ def main(argv=None) -> None:
         for c in curve:
             print(f"  update {c['update']:5d} ({c['env_steps_per_seed']:>9,} env steps/seed): completion det "
                   f"{c['completion_det']:5.1f}%  sto {c['completion_sto']:5.1f}%  entangled det {c['entangled_det']:5.1f}%  "
-                  f"sto {c['entangled_sto']:5.1f}%", flush=True)
+                  f"sto {c['entangled_sto']:5.1f}%  idle det {c['idle_det']:5.1f}%", flush=True)
     ref = runs[0]["final"]
     print(f"final evaluation, against the first variant ({runs[0]['variant']}):")
     for r in runs:
         f = r["final"]
         print(f"  {r['variant']:40s} completion det {f['completion_det']:5.1f}% ({f['completion_det'] - ref['completion_det']:+5.1f})"
               f"  sto {f['completion_sto']:5.1f}% ({f['completion_sto'] - ref['completion_sto']:+5.1f})  entangled det "
-              f"{f['entangled_det']:5.1f}%")
+              f"{f['entangled_det']:5.1f}%  idle det {f['idle_det']:5.1f}%  per seed {f['completion_det_seeds']}")
     if args.csv:
         with open(args.csv, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))

@@ -22,7 +22,7 @@ from tamarl_jax.algos.value_norm import ValueNorm
 from tamarl_jax.envs import make_env
 from tamarl_jax.envs import tasks as T
 from tamarl_jax.topology import TopoConfig, n_concurrent
-from tamarl_jax.train.config import TrainConfigError, from_dict
+from tamarl_jax.train.config import TrainConfigError, from_dict, load_config
 
 
 def _legal(action, mask, budget):
@@ -178,10 +178,13 @@ def test_learned_scheduler_respects_c4_c5_reach_and_eq27_over_random_rollouts(en
     """An untrained scheduler (near-uniform over its legal choices) and random arm actions on 4
     layouts for 60 control steps: every accepted assignment went to a free arm that can reach the
     target, for a ready, unassigned process, within eq. 27's cap, never two processes to one arm;
-    successive processes of a task start only after the latency (C4); nothing is rejected."""
+    the environment's step assigns nothing itself; successive processes of a task start only
+    after the latency (C4); nothing is rejected. The LSTM carry restarts from zeros at t = 0 (a
+    stale carry gives the same decision), holds between decisions and moves at each decision."""
     env = env_ext
     sched, params = _random_scheduler(env)
     n, k = env.n_arms, env.cfg.n_targets
+    ident = lambda g: g
 
     def run(key):
         s = sched.with_carry(env.reset(key))
@@ -189,37 +192,51 @@ def test_learned_scheduler_respects_c4_c5_reach_and_eq27_over_random_rollouts(en
         def body(s, i):
             ks, ka = jax.random.split(jax.random.fold_in(key, i))
             before = s.pipeline_state
-            s1, rec = sched.decide(params, lambda g: g, s, ks)
+            s1, rec = sched.decide(params, ident, s, ks)
+            stale = s.replace(info={**s.info, S.CARRY_KEY: jax.tree.map(lambda c: c + 3.0, s.info[S.CARRY_KEY])})
+            s1_stale, _ = sched.decide(params, ident, stale, ks)
             act = jax.random.uniform(ka, (n, env.action_size), minval=-1, maxval=1)
             s2 = env.step(s1, act)
             cap = env._n_concurrent(before.braid)
+            carry = lambda st: st.info[S.CARRY_KEY][1]
             out = (before.tasks.assignment, T.ready_mask(before.tasks, env.spec), env.reachable(before.layout),
-                   s1.pipeline_state.tasks.assignment, rec.action, rec.decide, cap)
+                   s1.pipeline_state.tasks.assignment, s2.pipeline_state.tasks.assignment, rec.action, rec.decide,
+                   cap, before.t, carry(s), carry(s1), carry(s1_stale))
             return s2, out
 
         return jax.lax.scan(body, s, jnp.arange(60))
 
     final, outs = jax.jit(jax.vmap(run))(jax.random.split(jax.random.PRNGKey(1), 4))
-    pre, ready, reach, post, action, decide, cap = (np.asarray(x) for x in outs)
+    pre, ready, reach, post, stepped, action, decide, cap, t, c_in, c_out, c_stale = (np.asarray(x) for x in outs)
     n_assigned = 0
     for e in range(pre.shape[0]):
-        for t in range(pre.shape[1]):
-            if not decide[e, t]:
-                assert not action[e, t].any() and (post[e, t] == pre[e, t]).all()
+        for i in range(pre.shape[1]):
+            # the step itself only releases arms (no built-in assignment with rule "external")
+            assert all(stepped[e, i, j] in (-1, post[e, i, j]) for j in range(n))
+            if not decide[e, i]:
+                assert not action[e, i].any() and (post[e, i] == pre[e, i]).all()
+                np.testing.assert_array_equal(c_out[e, i], c_in[e, i])
                 continue
-            new = [(j, post[e, t, j]) for j in range(n) if post[e, t, j] != pre[e, t, j]]
+            assert not np.array_equal(c_out[e, i], c_in[e, i])
+            if t[e, i] == 0:
+                np.testing.assert_array_equal(c_out[e, i], c_stale[e, i])
+            else:
+                assert not np.allclose(c_out[e, i], c_stale[e, i])
+            new = [(j, post[e, i, j]) for j in range(n) if post[e, i, j] != pre[e, i, j]]
             for j, task in new:
                 n_assigned += 1
-                assert pre[e, t, j] == -1                      # C5: the arm was free
-                assert ready[e, t, task] and task not in pre[e, t]  # C4 and one arm per process
-                assert reach[e, t][task, j]
-            busy = post[e, t][post[e, t] >= 0]
+                assert pre[e, i, j] == -1                      # C5: the arm was free
+                assert ready[e, i, task] and task not in pre[e, i]  # C4 and one arm per process
+                assert reach[e, i][task, j]
+            busy = post[e, i][post[e, i] >= 0]
             assert len(busy) == len(set(busy.tolist()))
-            assert len(busy) <= max(cap[e, t], int((pre[e, t] >= 0).sum()))
+            if new:
+                assert len(busy) <= cap[e, i]
             # the action holds exactly the accepted choices
-            np.testing.assert_array_equal(sorted(np.flatnonzero(action[e, t]).tolist()),
+            np.testing.assert_array_equal(sorted(np.flatnonzero(action[e, i]).tolist()),
                                           sorted(task for _, task in new))
     assert n_assigned >= 8
+    assert (t == 0).sum() >= 4 and decide.sum() >= 4 * 30
     assert float(np.max(np.asarray(final.metrics["scheduler_rejected"]))) == 0.0
     ts = final.pipeline_state.tasks
     t_start, t_end = np.asarray(ts.t_start), np.asarray(ts.t_end)
@@ -230,58 +247,36 @@ def test_learned_scheduler_respects_c4_c5_reach_and_eq27_over_random_rollouts(en
                     assert t_end[e, kk, m - 1] >= 0 and t_start[e, kk, m] >= t_end[e, kk, m - 1] + 1
 
 
-def test_external_rule_assigns_nothing_by_itself_and_assign_rejects_illegal_choices(env_ext):
+def test_external_rule_assigns_nothing_at_reset_and_assign_rejects_illegal_choices(env_ext):
     env = env_ext
     s = env.reset(jax.random.PRNGKey(0))
+    assign = jax.jit(env.assign)
     assert (np.asarray(s.pipeline_state.tasks.assignment) == -1).all()
-    s2 = env.step(s, jnp.zeros((env.n_arms, env.action_size)))
-    assert (np.asarray(s2.pipeline_state.tasks.assignment) == -1).all()
     mask = np.asarray(env.scheduler_mask(s.pipeline_state))
     k0, j0 = [(k, j) for k in range(mask.shape[0]) for j in range(1, mask.shape[1]) if mask[k, j]][0]
-    # off a decision point (t = 1): rejected and counted
     a = np.zeros(env.cfg.n_targets, np.int32)
     a[k0] = j0
-    s3 = env.assign(s2, jnp.asarray(a))
+    # off a decision point (t = 1): rejected and counted
+    off = s.replace(pipeline_state=s.pipeline_state.replace(t=jnp.int32(1)))
+    s3 = assign(off, jnp.asarray(a))
     assert (np.asarray(s3.pipeline_state.tasks.assignment) == -1).all()
     assert float(s3.metrics["scheduler_rejected"]) == 1.0
     # at the reset state: accepted, and the arm's observation now points at the target
-    s4 = env.assign(s, jnp.asarray(a))
+    s4 = assign(s, jnp.asarray(a))
     assert int(s4.pipeline_state.tasks.assignment[j0 - 1]) == k0
     assert float(s4.metrics["scheduler_rejected"]) == 0.0
     assert not np.array_equal(np.asarray(s4.obs[j0 - 1]), np.asarray(s.obs[j0 - 1]))
-    # an arm that cannot reach the target is refused
+    # an arm that cannot reach the target is refused, and so is a busy arm
     unreach = np.argwhere(~np.asarray(env.reachable(s.pipeline_state.layout)))
     if len(unreach):
         kk, jj = unreach[0]
         b = np.zeros(env.cfg.n_targets, np.int32)
         b[kk] = jj + 1
-        assert float(env.assign(s, jnp.asarray(b)).metrics["scheduler_rejected"]) == 1.0
-
-
-def test_carry_resets_at_episode_start_and_holds_between_decisions(env_ext):
-    env = env_ext
-    sched, params = _random_scheduler(env, seed=2)
-    s = sched.with_carry(env.reset(jax.random.PRNGKey(4)))
-    junk = jax.tree.map(lambda c: c + 3.0, s.info[S.CARRY_KEY])
-    decide = jax.jit(lambda s, k: sched.decide(params, lambda g: g, s, k))
-    a, _ = decide(s, jax.random.PRNGKey(0))
-    b, _ = decide(s.replace(info={**s.info, S.CARRY_KEY: junk}), jax.random.PRNGKey(0))
-    # t = 0: the stale carry is dropped, both start from zeros
-    for x, y in zip(a.info[S.CARRY_KEY], b.info[S.CARRY_KEY]):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    assert float(jnp.abs(a.info[S.CARRY_KEY][1]).sum()) > 0
-    # t = 1: no decision, the carry and the allocation stay
-    s1 = env.step(a, jnp.zeros((env.n_arms, env.action_size)))
-    c1, rec = decide(s1, jax.random.PRNGKey(1))
-    assert not bool(rec.decide) and not np.asarray(rec.action).any()
-    for x, y in zip(c1.info[S.CARRY_KEY], a.info[S.CARRY_KEY]):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    # t = 2: a decision from the held carry (not from zeros)
-    s3 = env.step(c1, jnp.zeros((env.n_arms, env.action_size)))
-    d3, rec3 = decide(s3, jax.random.PRNGKey(2))
-    fresh, _ = decide(s3.replace(info={**s3.info, S.CARRY_KEY: S.zero_carry(8)}), jax.random.PRNGKey(2))
-    assert bool(rec3.decide)
-    assert not np.allclose(np.asarray(d3.info[S.CARRY_KEY][1]), np.asarray(fresh.info[S.CARRY_KEY][1]))
+        assert float(assign(s, jnp.asarray(b)).metrics["scheduler_rejected"]) == 1.0
+    other = [k for k in range(env.cfg.n_targets) if k != k0]
+    c = np.zeros(env.cfg.n_targets, np.int32)
+    c[other[0]] = j0
+    assert float(assign(s4, jnp.asarray(c)).metrics["scheduler_rejected"]) == 1.0
 
 
 def test_ppo_update_learns_a_constructed_assignment():
@@ -400,6 +395,9 @@ def test_scheduler_config_errors():
         M.make_train(dataclasses.replace(_learned_cfg(), rollout_len=9, minibatch_size=4))
     with pytest.raises(TrainConfigError, match="set mappo.dynamic_concurrency"):
         from_dict({"env": {"concurrency": True}})
+    full, _ = load_config("simple_full")  # TA-MAPPO's full configuration
+    assert full.scheduler.learned and full.dynamic_concurrency and full.safety.mode == "active"
+    assert full.topology_state and full.topology_reward and full.dynamic_discount and full.risk_head_coef == 0.02
     cfg, _ = from_dict({"mappo": {"dynamic_concurrency": True}, "scheduler": {"mode": "learned"}})
     env = M.make_env_for(cfg)
     assert env.cfg.concurrency and env.cfg.schedule.rule == "external"
