@@ -36,6 +36,14 @@ run() {
   grep -v '^{' "$OUT/$name.log" | tail -22
 }
 
+# sweep NAME CONFIG EVAL_EVERY: bench/sweep.py on CONFIG with $VARIANTS at $STEPS env steps per seed
+# within $BUDGET s, JSON / CSV / log to $OUT/NAME.*, the table to stdout.
+sweep() {
+  timeout "$BUDGET" "$PY" bench/sweep.py --config "$2" --steps "$STEPS" --eval-every "$3" --variants "$VARIANTS" \
+    --out "$OUT/$1.json" --csv "$OUT/$1.csv" > "$OUT/$1.log" 2>&1
+  grep -vE "^hardware|Warning|warn" "$OUT/$1.log" | tail -60 | cut -c1-300
+}
+
 case "${1:-bench}" in
 bench)
   run topo 60 topology.py --n-arms 10,4 --nodes 21,41 --batch-sizes 1024,4096,16384 --peer-batch 0
@@ -120,16 +128,12 @@ long | ablate)
 sweep)
   STEPS=${STEPS:-368640}; BUDGET=${BUDGET:-480}
   VARIANTS=${VARIANTS:-"base;init_log_std=-1;init_log_std=-1,lr=1e-3;init_log_std=-1,lr=1e-3,lr_schedule=linear;init_log_std=-1,epochs=8;init_log_std=-1,minibatch_size=512;init_log_std=-1,clip_eps=0.2;init_log_std=-1.5;init_log_std=-1,hidden=[64,64]"}
-  timeout "$BUDGET" "$PY" bench/sweep.py --config simple --steps "$STEPS" --eval-every 60 --variants "$VARIANTS" \
-    --out "$OUT/sweep.json" --csv "$OUT/sweep.csv" > "$OUT/sweep.log" 2>&1
-  grep -vE "^hardware|Warning|warn" "$OUT/sweep.log" | tail -60 | cut -c1-300
+  sweep sweep simple 60
   ;;
 scheduler)
   STEPS=${STEPS:-1638400}; BUDGET=${BUDGET:-520}
   VARIANTS=${VARIANTS:-"base;scheduler.mode=learned"}
-  timeout "$BUDGET" "$PY" bench/sweep.py --config simple_gpu --steps "$STEPS" --eval-every 50 --variants "$VARIANTS" \
-    --out "$OUT/scheduler.json" --csv "$OUT/scheduler.csv" > "$OUT/scheduler.log" 2>&1
-  grep -vE "^hardware|Warning|warn" "$OUT/scheduler.log" | tail -40 | cut -c1-300
+  sweep scheduler simple_gpu 50
   ;;
 *) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|devices|sweep|scheduler" >&2; exit 2 ;;
 esac

@@ -318,11 +318,11 @@ def test_ppo_update_learns_a_constructed_assignment():
         def step(carry, xs):
             p, x, kk = xs
             carry, logits, v = sched.net.apply(params, carry, x, p)
-            a, lp, ent = jax.vmap(S.sequential_choice)(logits, jnp.broadcast_to(mask, (e, k, n + 1)),
+            a, lp, _ = jax.vmap(S.sequential_choice)(logits, jnp.broadcast_to(mask, (e, k, n + 1)),
                                                       jnp.full((e,), n), jax.random.split(kk, e))
             rec = S.Record(decide=jnp.ones((e,), bool), first=jnp.zeros((e,), bool), gs=x, pairs=p,
                            mask=jnp.broadcast_to(mask, (e, k, n + 1)), budget=jnp.full((e,), n), action=a,
-                           log_prob=lp, value_raw=v, entropy=ent)
+                           log_prob=lp, value_raw=v)
             return carry, (rec, score(a, p))
 
         _, (rec, r) = jax.lax.scan(step, carry, (pairs, gs, jax.random.split(key, t_len)))

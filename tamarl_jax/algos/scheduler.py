@@ -209,7 +209,7 @@ class Record:
     """What one control step stores for the scheduler's update (leading axes (T, E) once
     stacked): decide, first (a fresh episode: the carry restarts), the raw global state gs
     (G,), pairs (K, N, F), mask (K, N + 1), budget, action (K,), log_prob, value_raw (the
-    normalised V behind the decision), entropy."""
+    normalised V behind the decision)."""
 
     decide: jax.Array
     first: jax.Array
@@ -220,7 +220,6 @@ class Record:
     action: jax.Array
     log_prob: jax.Array
     value_raw: jax.Array
-    entropy: jax.Array
 
 
 @struct.dataclass
@@ -273,13 +272,13 @@ class Scheduler:
         first = s.t == 0
         gs = state.info["global_state"]
         carry, new, logits, v = self._forward(params, norm, state.info[CARRY_KEY], gs, view.pairs, first)
-        a, logp, ent = sequential_choice(logits, view.mask, view.budget, key, greedy=deterministic)
+        a, logp, _ = sequential_choice(logits, view.mask, view.budget, key, greedy=deterministic)
         a = jnp.where(view.decide, a, 0)
         carry = jax.tree.map(lambda n_, o: jnp.where(view.decide, n_, o), new, carry)
         state = self.env.assign(state, a)
         state = state.replace(info={**state.info, CARRY_KEY: carry})
         rec = Record(decide=view.decide, first=first, gs=gs, pairs=view.pairs, mask=view.mask, budget=view.budget,
-                     action=a, log_prob=logp, value_raw=v, entropy=ent)
+                     action=a, log_prob=logp, value_raw=v)
         return state, rec
 
     def value(self, params, norm, state) -> jax.Array:
