@@ -34,7 +34,7 @@ from common import hardware, write_json  # noqa: E402
 from tamarl_jax import physics as P  # noqa: E402
 from tamarl_jax.envs import eval_layouts, make_env  # noqa: E402
 from tamarl_jax.envs.scripted import reach_policy, wrap_policy  # noqa: E402
-from tamarl_jax.safety import SafetyConfig, make_layer  # noqa: E402
+from tamarl_jax.safety import CONSTRAINTS, SafetyConfig, make_layer  # noqa: E402
 from tamarl_jax.safety.risk import linearise, lookahead_params, pair_linking  # noqa: E402
 from tamarl_jax.train.evaluate import evaluate_scripted, summarize  # noqa: E402
 
@@ -43,22 +43,23 @@ MODES = "off;monitor;tp;pairs"
 
 def parse_modes(spec: str) -> list[tuple[str, dict]]:
     """``--modes`` -> [(label, SafetyConfig kwargs)]: entries separated by ";", each "off",
-    "monitor" or an active constraint ("tp" / "pairs") followed by ",field=value" overrides of
-    SafetyConfig, e.g. "off;pairs,tau=0.3,horizon=2"."""
-    types = {f.name: f.type for f in dataclasses.fields(SafetyConfig)}
+    "monitor" or an active constraint ("tp" / "pairs" / "none") followed by ",field=value"
+    overrides of SafetyConfig, e.g. "off;pairs,tau=0.3,horizon=2;none,backup_tau=0.3"."""
+    types = {f.name: str(f.type) for f in dataclasses.fields(SafetyConfig)}
     out = []
     for entry in filter(None, (e.strip() for e in spec.split(";"))):
         head, *rest = entry.split(",")
         kw = {"off": {}, "monitor": {"mode": "monitor"}}.get(head)
         if kw is None:
-            if head not in ("tp", "pairs"):
-                raise SystemExit(f"--modes: an entry starts with off, monitor, tp or pairs, got {head!r}")
+            if head not in CONSTRAINTS:
+                raise SystemExit(f"--modes: an entry starts with off, monitor or one of {CONSTRAINTS}, got {head!r}")
             kw = {"mode": "active", "constraint": head}
         for item in rest:
             k, _, v = item.partition("=")
             if k not in types:
                 raise SystemExit(f"--modes: {k!r} is not a SafetyConfig field ({sorted(types)})")
-            kw[k] = {"float": float, "int": int, "bool": lambda x: x.lower() in ("1", "true", "on")}.get(types[k], str)(v)
+            t = "float" if "float" in types[k] else types[k]
+            kw[k] = {"float": float, "int": int, "bool": lambda x: x.lower() in ("1", "true", "on")}.get(t, str)(v)
         out.append((entry if head in ("off", "monitor") else "active " + entry, kw))
     return out
 
@@ -132,20 +133,21 @@ def wrap(modes, steps: int = 300) -> list[dict]:
         def body(s, _):
             a, info = layer(pol(s.pipeline_state), s.pipeline_state)
             s2 = env.step(s, a)
-            return s2, (s2.metrics["max_abs_lk"], info.moved, info.correction)
+            return s2, (s2.metrics["max_abs_lk"], info.moved, info.correction, info.backup)
 
         t0 = time.perf_counter()
-        s, (lk, moved, corr) = jax.block_until_ready(
+        s, (lk, moved, corr, backup) = jax.block_until_ready(
             jax.jit(lambda k: jax.lax.scan(body, env.reset(k), None, steps))(jax.random.PRNGKey(0)))
         m = s.metrics
         row = {"mode": label, "max_abs_lk": float(np.max(lk)), "events": int(m["episode_entangle_events"]),
                "entangled_steps": int(m["episode_entangled_steps"]),
                "intervention_rate": 100 * float(np.mean(moved)), "mean_correction": float(np.mean(corr)),
-               "seconds": time.perf_counter() - t0}
+               "backup_rate": 100 * float(np.mean(backup)), "seconds": time.perf_counter() - t0}
         rows.append(row)
         print(f"  wrap, {label:>12}: max |Lk| {row['max_abs_lk']:.3f}, events {row['events']}, entangled steps "
               f"{row['entangled_steps']}, intervention {row['intervention_rate']:.1f} %, correction "
-              f"{row['mean_correction']:.3f} ({row['seconds']:.0f} s with compile)", flush=True)
+              f"{row['mean_correction']:.3f}, backup {row['backup_rate']:.1f} % ({row['seconds']:.0f} s with compile)",
+              flush=True)
     return rows
 
 
@@ -160,8 +162,8 @@ def reach(modes, scenario: str, episodes: int, seed: int = 12345) -> list[dict]:
         rows.append(row)
         print(f"  reach on {scenario}, {label:>12}: entanglement {row['entanglement_rate']:.1f} % "
               f"({row['entangle_events']:.3f} events/episode), completion {row['completion_rate']:.1f} %, idle "
-              f"{row['idle_rate']:.1f} %, intervention {row.get('intervention_rate', 0.0):.1f} % "
-              f"({row['seconds']:.0f} s)", flush=True)
+              f"{row['idle_rate']:.1f} %, intervention {row.get('intervention_rate', 0.0):.1f} %, backup "
+              f"{row.get('backup_rate', 0.0):.1f} % ({row['seconds']:.0f} s)", flush=True)
     return rows
 
 
@@ -173,6 +175,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--accuracy-layouts", type=int, default=4)
     ap.add_argument("--sigma", type=float, default=0.3)
     ap.add_argument("--modes", default=MODES, help="layer settings of the wrap and reach parts (see parse_modes)")
+    ap.add_argument("--layout-seed", type=int, default=12345, help="seed of the reach part's evaluation layouts")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     hw = hardware()
@@ -189,7 +192,8 @@ def main(argv=None) -> dict:
         out["wrap"] = wrap(modes)
     if "reach" in parts:
         print("# blind scripted controller")
-        out["reach"] = reach(modes, args.scenario, args.episodes)
+        out["layout_seed"] = args.layout_seed
+        out["reach"] = reach(modes, args.scenario, args.episodes, args.layout_seed)
     write_json(args.out, out)
     return out
 

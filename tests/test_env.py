@@ -194,29 +194,39 @@ def _two_arm_env(**kw):
 
 @pytest.fixture(scope="module")
 def wrap_runs():
-    """(blind env, records of the wrap and of the swing motion): 300 control steps of two arms 10
-    cm apart driven to wind around each other (one turn per 10 s: the commanded motion is rate
-    limited to about 0.1 m/s at the tips) or to swing without winding, on the environment with
-    topology neither observed nor rewarded (the dynamics and topology metrics are those of the
-    default one: the policy reads the rod state, not the observation). One program: the two
-    motions are a vmapped flag."""
+    """(blind env, records of the wrap, of the swing motion and of the wrap through the safety
+    layer's backup stage): 300 control steps of two arms 10 cm apart driven to wind around each
+    other (one turn per 10 s: the commanded motion is rate limited to about 0.1 m/s at the tips)
+    or to swing without winding, on the environment with topology neither observed nor rewarded
+    (the dynamics and topology metrics are those of the default one: the policy reads the rod
+    state, not the observation). The third run passes the wrap's actions through the layer with
+    constraint "none" and backup_tau 0.3 (``BACKUP_TAU``). One program: the motions are a
+    vmapped index."""
+    from tamarl_jax.safety import SafetyConfig, make_layer
+
     blind = _two_arm_env(topology={"aware": False, "reward": False})
     wrap, swing = wrap_policy(blind, period_steps=200), wrap_policy(blind, period_steps=200, swing=True)
+    layer = make_layer(blind, SafetyConfig(mode="active", constraint="none", backup_tau=BACKUP_TAU))
 
-    def run(swinging):
+    def run(which):
         def body(s, _):
             ps = s.pipeline_state
-            s2 = blind.step(s, jnp.where(swinging, swing(ps), wrap(ps)))
+            a = jnp.where(which == 1, swing(ps), wrap(ps))
+            a = jnp.where(which == 2, layer(a, ps)[0], a)
+            s2 = blind.step(s, a)
             return s2, (s2.metrics, s2.info["arm_rewards"], s2.info["arm_rewards_eval"])
 
         return jax.lax.scan(body, blind.reset(jax.random.PRNGKey(0)), None, 300)[1]
 
-    rec = jax.device_get(jax.jit(jax.vmap(run))(jnp.array([False, True])))
-    return blind, jax.tree.map(lambda x: x[0], rec), jax.tree.map(lambda x: x[1], rec)
+    rec = jax.device_get(jax.jit(jax.vmap(run))(jnp.arange(3)))
+    return blind, *(jax.tree.map(lambda x, i=i: x[i], rec) for i in range(3))
+
+
+BACKUP_TAU = 0.3
 
 
 def test_wrapping_two_arms_raises_an_entanglement_event(wrap_runs):
-    _, (wrap, _, _), (swing, _, _) = wrap_runs
+    _, (wrap, _, _), (swing, _, _), _ = wrap_runs
     env = _two_arm_env()
     assert float(np.max(wrap["max_abs_lk"])) > 0.5  # past the entanglement threshold
     assert float(wrap["episode_entangle_events"][-1]) >= 1 and float(wrap["episode_entangled"][-1]) == 1.0
@@ -226,8 +236,18 @@ def test_wrapping_two_arms_raises_an_entanglement_event(wrap_runs):
     assert float(np.min(wrap["min_arm_gap"])) > -0.05 * env.p.radius
 
 
+def test_safety_backup_stage_stops_the_wrap(wrap_runs):
+    """The wrap through the layer's backup stage: both arms retract whenever the pair's |Lk|
+    reaches BACKUP_TAU, so it never reaches the entanglement threshold. Measured max |Lk| 0.356
+    (2-core CPU, float32): 0.056 of overshoot after the stage acts, bounded here by 0.1."""
+    _, (wrap, _, _), _, (safe, _, _) = wrap_runs
+    assert float(np.max(wrap["max_abs_lk"])) > 0.5
+    assert BACKUP_TAU < float(np.max(safe["max_abs_lk"])) < BACKUP_TAU + 0.1
+    assert float(safe["episode_entangle_events"][-1]) == 0 and float(np.sum(safe["entangled"])) == 0
+
+
 def test_topology_flags_change_observations_and_training_reward(wrap_runs):
-    blind, (metrics, arm, arm_eval), _ = wrap_runs
+    blind, (metrics, arm, arm_eval), _, _ = wrap_runs
     aware = _two_arm_env()
     assert aware.observation_size == blind.observation_size + aware.n_arms + 6
     assert aware.global_state_size > blind.global_state_size

@@ -26,6 +26,7 @@ def _per_seed(seeds=2, layouts=3, seed=0):
     m["safety_moved"] = rng.integers(0, 101, (seeds, layouts)).astype(float)
     m["safety_correction"] = rng.uniform(0, 30, (seeds, layouts))
     m["safety_qp_fallbacks"] = rng.integers(0, 3, (seeds, layouts)).astype(float)
+    m["safety_backup"] = rng.integers(0, 101, (seeds, layouts)).astype(float)
     return m
 
 
@@ -33,8 +34,10 @@ def test_intervention_rate_is_the_share_of_arm_steps_moved():
     per = _per_seed()
     per["safety_moved"] = np.array([[10.0, 30.0, 50.0], [0.0, 0.0, 100.0]])
     per["safety_agent_steps"] = np.array([[100.0, 100.0, 100.0], [200.0, 100.0, 100.0]])
+    per["safety_backup"] = np.array([[0.0, 20.0, 40.0], [50.0, 0.0, 0.0]])
     s = summarize(per)
     np.testing.assert_allclose(s["intervention_rate"], [30.0, 100 / 3])
+    np.testing.assert_allclose(s["backup_rate"], [20.0, 25 / 3])
     np.testing.assert_allclose(s["safety_correction"], (per["safety_correction"] / per["safety_agent_steps"]).mean(1))
     plain = {k: v for k, v in _per_seed().items() if not k.startswith("safety_")}
     assert "intervention_rate" not in summarize(plain)  # no layer, no figure

@@ -271,6 +271,44 @@ def test_active_layer_meets_the_linearised_bound_monitor_changes_nothing_and_vma
     assert bool(np.all(info_vm.moved[0])) and not bool(np.any(info_vm.moved[1]))
 
 
+def test_backup_stage_retracts_both_arms_of_a_pair_at_its_bound_and_nothing_else(two_arm_case):
+    """constraint "none": no lookahead, only the backup stage on the measured |Lk| of the state.
+    Constructed cases: the crossed arms (|Lk| = r_now) under a backup bound below r_now (both
+    arms retract), above it (nothing moves), in monitor mode (nothing moves, the backup is
+    recorded), and vmapped with a second state whose arm 1 is moved 1 m away (|Lk| ~ 0)."""
+    from tamarl_jax.physics.actuation import retract_action
+
+    env, es, a, _, _ = two_arm_case
+    r_now = float(jnp.abs(pair_linking(es.rod.x))[0])
+    far = _State(es.rod.replace(x=es.rod.x.at[1].add(jnp.asarray([1.0, 0.0, 0.0]))), es.layout)
+    assert r_now > 0.05 and float(jnp.abs(pair_linking(far.rod.x))[0]) < 1e-3
+    batch_s = jax.tree.map(lambda x, y: jnp.stack([x, y]), es, far)
+    mk = lambda tau, mode="active": make_layer(env, SafetyConfig(mode=mode, constraint="none", backup_tau=tau))
+    hot, cold, mon = mk(0.5 * r_now), mk(2.0 * r_now), mk(0.5 * r_now, "monitor")
+
+    def run(a):
+        jac = lambda layer: jax.jacobian(lambda x: layer(x, es)[0])(a)
+        return (hot(a, es), cold(a, es), mon(a, es), jac(hot), jac(cold),
+                jax.vmap(hot)(jnp.stack([a, a]), batch_s))
+
+    (a_h, i_h), (a_c, i_c), (a_m, i_m), j_h, j_c, (a_v, i_v) = jax.jit(run)(a)
+    retract = np.tile(np.asarray(retract_action(env.p)), (2, 1))
+    np.testing.assert_array_equal(np.asarray(a_h), retract)
+    assert bool(np.all(i_h.backup)) and bool(np.all(i_h.moved))
+    np.testing.assert_allclose(np.asarray(i_h.correction), np.linalg.norm(retract - np.asarray(a), axis=-1), rtol=1e-6)
+    assert float(i_h.risk) == pytest.approx(r_now, rel=1e-6)          # a1 = 1: the measured |Lk|
+    np.testing.assert_array_equal(np.asarray(a_c), np.asarray(a))
+    assert not bool(np.any(i_c.backup)) and not bool(np.any(i_c.moved))
+    np.testing.assert_array_equal(np.asarray(a_m), np.asarray(a))      # monitor: a no-op ...
+    assert bool(np.all(i_m.backup)) and bool(np.all(i_m.moved))        # ... that records the backup
+    # the backed-up arms' executed action does not depend on the proposal; the others' is the proposal
+    np.testing.assert_array_equal(np.asarray(j_h), 0.0)
+    np.testing.assert_array_equal(np.asarray(j_c).reshape(a.size, a.size), np.eye(a.size))
+    np.testing.assert_array_equal(np.asarray(a_v[0]), retract)
+    np.testing.assert_array_equal(np.asarray(a_v[1]), np.asarray(a))
+    assert bool(np.all(i_v.backup[0])) and not bool(np.any(i_v.backup[1]))
+
+
 def test_off_mode_passes_actions_through():
     p = physics.RodParams(n_arms=2, n_nodes=7)
     layer = make_layer(_Env(p), SafetyConfig())
@@ -282,11 +320,14 @@ def test_off_mode_passes_actions_through():
 @pytest.mark.parametrize("field,value,match", [
     ("tau", -0.1, "safety.tau must be a number in (0, 10)"),
     ("mode", "on", "safety.mode must be one of ['off', 'monitor', 'active']"),
-    ("constraint", "all", "safety.constraint must be one of ['tp', 'pairs']"),
+    ("constraint", "all", "safety.constraint must be one of ['tp', 'pairs', 'none']"),
     ("epsilon", 1.5, "safety.epsilon must be a number in [0, 1)"),
     ("horizon", 0, "safety.horizon must be an integer in [1, 8]"),
     ("barrier_rate", 0.0, "safety.barrier_rate must be a number in (0, 1]"),
     ("barrier_rate", 1.5, "safety.barrier_rate must be a number in (0, 1]"),
+    ("backup_tau", -0.3, "safety.backup_tau must be null (off) or a number in (0, 10)"),
+    ("backup_tau", True, "safety.backup_tau must be null (off) or a number in (0, 10)"),
+    ("constraint", "none", 'safety.backup_tau must be set (a number in (0, 10)) with constraint "none"'),
 ])
 def test_bad_safety_configs_are_refused(field, value, match):
     with pytest.raises(SafetyConfigError, match=match.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[").replace("]", r"\]")):

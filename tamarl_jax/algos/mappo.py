@@ -306,7 +306,8 @@ class TrainState:
 
 # the learned scheduler's episode metrics: its return (eq. 25) and its rejected choices (0 by construction)
 SCHEDULER_EPISODE_KEYS = ("scheduler_return", "scheduler_rejected")
-SAFETY_KEYS = ("safety_intervention_rate", "safety_correction", "safety_violation_steps", "safety_qp_fallbacks")
+SAFETY_KEYS = ("safety_intervention_rate", "safety_correction", "safety_violation_steps", "safety_qp_fallbacks",
+               "safety_backup_rate")
 EPISODE_KEYS = ("episode_return", "episode_return_eval", "completion_rate", "episode_entangled", "idle_rate",
                 "c1_violations", "c2_limited", "c3_violations")
 

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from tamarl_jax.envs.reach import bend_action, inverse
+from tamarl_jax.physics.actuation import retract_action
 
 
 def reach_policy(env, gain: float = 0.7):
@@ -26,7 +27,7 @@ def reach_policy(env, gain: float = 0.7):
         bend, ext = inverse(table, radial, -tgt[:, 2])
         az = jnp.arctan2(tgt[:, 1], tgt[:, 0])
         busy = jax.vmap(lambda b, e, a: bend_action(p, b, e, a))(bend, ext, az)
-        idle = jnp.tile(jnp.array([0.0, 0.0, 0.0, -1.0], busy.dtype), p.n_sections)
+        idle = retract_action(p, busy.dtype)
         return jnp.where((assign >= 0)[:, None], busy, idle[None])
 
     return act

@@ -31,6 +31,13 @@ def action_to_command(p: RodParams, action: jnp.ndarray) -> jnp.ndarray:
     return jnp.stack([kx, ky, kz, sec_len], axis=-1)
 
 
+def retract_action(p: RodParams, dtype=jnp.float32) -> jnp.ndarray:
+    """The action (action_size,) of a straight arm at its shortest rest length: zero bend and
+    twist, extension -1 in every section (the idle pose of the scripted controllers and the
+    safety layer's backup action)."""
+    return jnp.tile(jnp.asarray([0.0, 0.0, 0.0, -1.0], dtype), p.n_sections)
+
+
 def lag(p: RodParams, rest: jnp.ndarray, command: jnp.ndarray, dt: float) -> jnp.ndarray:
     """Exact first-order lag update of the rest state towards ``command`` over ``dt`` seconds."""
     a = float(np.exp(-dt / p.lag_time))

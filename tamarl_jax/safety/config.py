@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Optional
 
 MODES = ("off", "monitor", "active")
-CONSTRAINTS = ("tp", "pairs")
+CONSTRAINTS = ("tp", "pairs", "none")
 
 
 class SafetyConfigError(ValueError):
@@ -31,6 +32,13 @@ class SafetyConfig:
     with r(s) the pair's current a1 |Lk|: a pair may approach tau by at most the fraction gamma
     of its remaining margin per step (and must recede by that fraction of its excess when above
     tau); gamma = 1 is the plain bound r(s') <= tau. In (0, 1].
+    backup_tau: the backup (recovery) stage, None (off) or a bound in (0, 10): after the
+    projection, both arms of every pair whose current risk a1 |Lk_jk(s)| is at or above
+    backup_tau execute the backup action instead, straight at their shortest rest length (the
+    idle pose), which the rate-limited command reaches within a few control steps and under
+    which two hanging arms separate; the other arms keep the projected action. It acts on the
+    measured state, so it still holds a pair whose drift the one-step linearisation can no
+    longer stop.
     lookahead_contact: the lookahead includes arm and obstacle contact (as the environment
     does) or not (cheaper, arms pass through each other in the prediction). eval_monitor: with
     mode "off", evaluations still run the layer in monitor mode, so that every evaluation reports
@@ -45,6 +53,7 @@ class SafetyConfig:
     barrier_rate: float = 1.0
     lookahead_contact: bool = True
     eval_monitor: bool = True
+    backup_tau: Optional[float] = None
 
     def __post_init__(self):
         def need(ok, field, allowed):
@@ -63,10 +72,19 @@ class SafetyConfig:
         need(num(self.barrier_rate) and 0 < self.barrier_rate <= 1, "barrier_rate", "a number in (0, 1]")
         need(isinstance(self.lookahead_contact, bool), "lookahead_contact", "true or false")
         need(isinstance(self.eval_monitor, bool), "eval_monitor", "true or false")
+        need(self.backup_tau is None or (num(self.backup_tau) and 0 < self.backup_tau < 10), "backup_tau",
+             "null (off) or a number in (0, 10)")
+        need(self.constraint != "none" or self.backup_tau is not None, "backup_tau",
+             'set (a number in (0, 10)) with constraint "none", which has no other stage')
 
     @property
     def enabled(self) -> bool:
         return self.mode != "off"
+
+    @property
+    def projects(self) -> bool:
+        """The layer runs the lookahead and the projection ("tp" or "pairs")."""
+        return self.constraint != "none"
 
     def for_evaluation(self) -> "SafetyConfig":
         """The config evaluations run: this one, or monitor mode where mode is off and

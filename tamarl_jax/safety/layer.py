@@ -9,9 +9,17 @@ For one environment state s and a proposed joint action a0 (N, A) in [-1, 1]:
    b = r(s) + gamma (tau - r(s)) of the discrete-time control-barrier condition on
    h = tau - r, where r(s) is the pair's current risk and gamma ``barrier_rate`` (gamma = 1: b =
    tau);
-3. in "active" mode the projected action is returned, in "monitor" mode a0 is, and
+3. the backup stage (``backup_tau``, off by default): both arms of every pair whose current
+   risk a1 |Lk_jk(s)| is at or above backup_tau take the backup action, straight at the
+   shortest rest length (the idle pose), instead of the projected one. This is a simplex-style
+   recovery controller on the measured state: it acts where the linearisation of one control
+   step cannot stop a pair's drift any more (the pair is already close to tau and the box
+   cannot meet the bound). Its output does not depend on the proposal, so the gradient of a
+   backed-up arm's executed action with respect to the proposal is zero; the other arms keep
+   the projection's gradient. With constraint "none" only this stage runs (no lookahead);
+4. in "active" mode the executed action is returned, in "monitor" mode a0 is, and
    ``SafetyInfo`` records per arm whether it was (or would have been) moved by more than
-   epsilon and by how much.
+   epsilon and by how much, and whether the backup acted.
 
 ``make_layer(env, cfg)`` -> layer(action (N, A), env_state) -> (action, SafetyInfo); jit- and
 vmap-able (vmap it over a batch of environments), and differentiable in the action.
@@ -26,7 +34,8 @@ from flax import struct
 
 from tamarl_jax.safety.config import SafetyConfig
 from tamarl_jax.safety.project import Projection, project_halfspace, project_qp
-from tamarl_jax.safety.risk import linearise, linearise_max, lookahead_params, pair_linking
+from tamarl_jax.physics.actuation import retract_action
+from tamarl_jax.safety.risk import linearise, linearise_max, lookahead_params, pair_index, pair_linking
 
 
 @struct.dataclass
@@ -35,11 +44,13 @@ class SafetyInfo:
 
     moved (N,) bool: the arm's action was (active) or would have been (monitor) changed by more
     than epsilon in max-norm. correction (N,) [action units]: Euclidean norm of that change per
-    arm. risk (): the largest predicted pair risk a1 |Lk| at the proposal. risk_projected (): its
+    arm. risk (): the largest predicted pair risk a1 |Lk| at the proposal (with constraint
+    "none", which predicts nothing: the largest current one). risk_projected (): its
     linearised value at the projected action. violation (): the linearised excess over the bound left
     after projecting (> 0 only when the box cannot satisfy the constraint). fallback () bool: the
     QP of "pairs" returned a non-finite action (its interior-point iteration failed) and the
-    closed-form projection of the largest pair was used instead.
+    closed-form projection of the largest pair was used instead. backup (N,) bool: the arm
+    executes (active) or would execute (monitor) the backup action.
     """
 
     moved: jax.Array
@@ -48,23 +59,27 @@ class SafetyInfo:
     risk_projected: jax.Array
     violation: jax.Array
     fallback: jax.Array
+    backup: jax.Array
 
     @staticmethod
     def zeros(n_arms: int, dtype=jnp.float32) -> "SafetyInfo":
         z = jnp.zeros((), dtype)
         return SafetyInfo(moved=jnp.zeros((n_arms,), bool), correction=jnp.zeros((n_arms,), dtype), risk=z,
-                          risk_projected=z, violation=z, fallback=jnp.zeros((), bool))
+                          risk_projected=z, violation=z, fallback=jnp.zeros((), bool),
+                          backup=jnp.zeros((n_arms,), bool))
 
 
 def safety_metrics(info: SafetyInfo) -> dict:
     """Scalar summaries (means over every leading axis): ``safety_intervention_rate`` (fraction of
     agent-steps moved), ``safety_correction`` (mean per-arm correction norm), ``safety_violation_steps``
     (fraction of steps whose linearised constraint could not be met), ``safety_qp_fallbacks``
-    (fraction of steps on which the QP failed and the one-constraint projection stood in)."""
+    (fraction of steps on which the QP failed and the one-constraint projection stood in),
+    ``safety_backup_rate`` (fraction of agent-steps under the backup action)."""
     return {"safety_intervention_rate": jnp.mean(info.moved.astype(jnp.float32)),
             "safety_correction": jnp.mean(info.correction),
             "safety_violation_steps": jnp.mean((info.violation > 1e-6).astype(jnp.float32)),
-            "safety_qp_fallbacks": jnp.mean(info.fallback.astype(jnp.float32))}
+            "safety_qp_fallbacks": jnp.mean(info.fallback.astype(jnp.float32)),
+            "safety_backup_rate": jnp.mean(info.backup.astype(jnp.float32))}
 
 
 def make_layer(env, cfg: SafetyConfig, qp=project_qp, risk_model=None):
@@ -91,11 +106,9 @@ def make_layer(env, cfg: SafetyConfig, qp=project_qp, risk_model=None):
         r_now = a1 * jnp.abs(pair_linking(x))[rows]
         return r_now + gamma * (tau - r_now)
 
-    def layer(action: jax.Array, es):
-        chex.assert_shape(action, (n, a_size))
-        if not cfg.enabled:
-            return action, SafetyInfo.zeros(n, action.dtype)
-        dtype = es.rod.x.dtype
+    def project(action, es, a_in, dtype):
+        """The projected action (N, A) and its SafetyInfo (moved/correction/backup filled in by
+        the caller)."""
         a0 = jax.lax.stop_gradient(action).astype(dtype)
         ob, ws = es.layout.obstacles, es.layout.workspace
         flat = a0.reshape(-1)
@@ -114,7 +127,6 @@ def make_layer(env, cfg: SafetyConfig, qp=project_qp, risk_model=None):
             rows = jnp.arange(lk0.shape[0])
         r0, J = jax.lax.stop_gradient(r0), jax.lax.stop_gradient(J)
         b = jax.lax.stop_gradient(bound(es.rod.x, rows))
-        a_in = action.reshape(-1).astype(dtype)
         fallback = jnp.zeros((), bool)
         if cfg.constraint == "tp":
             proj = project_halfspace(a_in, J[0], r0[0], b[0], lo, hi)
@@ -130,12 +142,32 @@ def make_layer(env, cfg: SafetyConfig, qp=project_qp, risk_model=None):
                 multiplier=jnp.where(fallback, 0.0, proj.multiplier),
                 violation=jnp.where(fallback, one.violation, proj.violation))
         a_safe = proj.action.reshape(n, a_size).astype(action.dtype)
+        info = SafetyInfo.zeros(n, action.dtype).replace(
+            risk=jnp.max(r0), risk_projected=jax.lax.stop_gradient(jnp.max(r0 + J @ (proj.action - a_in))),
+            violation=jax.lax.stop_gradient(proj.violation), fallback=fallback)
+        return a_safe, info
+
+    def layer(action: jax.Array, es):
+        chex.assert_shape(action, (n, a_size))
+        if not cfg.enabled:
+            return action, SafetyInfo.zeros(n, action.dtype)
+        dtype = es.rod.x.dtype
+        a_in = action.reshape(-1).astype(dtype)
+        if cfg.projects:
+            a_safe, info = project(action, es, a_in, dtype)
+        else:
+            r_now = a1 * jnp.max(jnp.abs(pair_linking(es.rod.x)))
+            a_safe, info = action, SafetyInfo.zeros(n, action.dtype).replace(risk=r_now, risk_projected=r_now)
+        hot = jnp.zeros((n,), bool)
+        if cfg.backup_tau is not None:
+            # both arms of every pair at or above backup_tau now: the backup action
+            pj, pk = pair_index(n)
+            over = a1 * jnp.abs(pair_linking(es.rod.x)) >= cfg.backup_tau
+            hot = jnp.zeros((n,), bool).at[pj].max(over).at[pk].max(over)
+            a_safe = jnp.where(hot[:, None], retract_action(env.p, action.dtype)[None], a_safe)
         delta = jax.lax.stop_gradient(a_safe - action)
-        info = SafetyInfo(moved=jnp.max(jnp.abs(delta), -1) > cfg.epsilon,
-                          correction=jnp.linalg.norm(delta, axis=-1),
-                          risk=jnp.max(r0),
-                          risk_projected=jax.lax.stop_gradient(jnp.max(r0 + J @ (proj.action - a_in))),
-                          violation=jax.lax.stop_gradient(proj.violation), fallback=fallback)
+        info = info.replace(moved=jnp.max(jnp.abs(delta), -1) > cfg.epsilon,
+                            correction=jnp.linalg.norm(delta, axis=-1), backup=hot)
         out = a_safe if cfg.mode == "active" else action
         return out, info
 

@@ -22,7 +22,7 @@ def term_weights(env) -> dict:
     return {k: sign * float(getattr(w, k)) for k, sign in ARM_TERMS}
 
 
-SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safety_qp_fallbacks")
+SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safety_qp_fallbacks", "safety_backup")
 
 
 def _episode_fn(env, act, layouts, keys, safety=None, schedule=None):
@@ -34,7 +34,8 @@ def _episode_fn(env, act, layouts, keys, safety=None, schedule=None):
     metrics add ``safety_moved`` (arm-steps moved by more than epsilon, or that would have been
     in monitor mode), ``safety_correction`` (sum of the per-arm correction norms) and
     ``safety_agent_steps`` (arm-steps) and ``safety_qp_fallbacks`` (steps whose QP failed and the
-    one-constraint projection stood in), each summed up to the step where the episode ended."""
+    one-constraint projection stood in) and ``safety_backup`` (arm-steps under the backup action),
+    each summed up to the step where the episode ended."""
     from tamarl_jax.safety import make_layer
 
     weights = term_weights(env)
@@ -67,6 +68,7 @@ def _episode_fn(env, act, layouts, keys, safety=None, schedule=None):
                 new["safety_correction"] = final["safety_correction"] + live * jnp.sum(info.correction)
                 new["safety_agent_steps"] = final["safety_agent_steps"] + live * info.moved.shape[0]
                 new["safety_qp_fallbacks"] = final["safety_qp_fallbacks"] + live * info.fallback.astype(jnp.float32)
+                new["safety_backup"] = final["safety_backup"] + live * jnp.sum(info.backup.astype(jnp.float32))
             return (s2, new, seen | (s2.done > 0)), s2.pipeline_state
 
         (_, final, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool)), None, env.max_episode_steps)
@@ -162,8 +164,9 @@ def summarize(per_seed: dict) -> dict:
     """Per-seed SPEC metrics (lists over seeds): entanglement_rate (% episodes with an
     entanglement event), completion_rate / idle_rate (%), eval_reward (mean episode_return_eval),
     constraint violation counts per episode, nan_rate (% episodes); with the safety layer
-    intervention_rate (% of arm-steps moved by more than epsilon, mean over episodes) and
-    safety_correction (mean correction norm per arm-step, action units)."""
+    intervention_rate (% of arm-steps moved by more than epsilon, mean over episodes),
+    safety_correction (mean correction norm per arm-step, action units) and backup_rate (% of
+    arm-steps under the backup action)."""
     m = {k: np.asarray(v, np.float64) for k, v in per_seed.items()}
     out = {
         "entanglement_rate": 100 * m["episode_entangled"].mean(1),
@@ -183,6 +186,7 @@ def summarize(per_seed: dict) -> dict:
         out["intervention_rate"] = 100 * (m["safety_moved"] / steps).mean(1)
         out["safety_correction"] = (m["safety_correction"] / steps).mean(1)
         out["safety_qp_fallbacks"] = m["safety_qp_fallbacks"].mean(1)
+        out["backup_rate"] = 100 * (m["safety_backup"] / steps).mean(1)
     return {k: [float(x) for x in v] for k, v in out.items()}
 
 

@@ -32,6 +32,8 @@ METRICS = {
                           "of an arm's action per arm-step (action units)"),
     "safety_qp_fallbacks": ("safety QP fallbacks", "/episode", "steps per episode on which the safety layer's QP "
                             "failed and the one-constraint projection was executed instead"),
+    "backup_rate": ("safety backup", "%", "share of arm-steps on which the safety layer's backup stage retracted "
+                    "the arm (in monitor mode: would have)"),
     "nan_rate": ("non-finite episodes", "%", "share of episodes in which the physics produced a NaN or inf"),
 }
 TERMS = {
@@ -44,7 +46,7 @@ TERMS = {
 }
 LABEL_WIDTH = 34  # of the first column of the summary table
 SUMMARY_KEYS = ("completion_rate", "entanglement_rate", "idle_rate", "eval_reward", "train_reward",
-                "c1_violations", "c2_limited", "c3_violations", "intervention_rate", "nan_rate")
+                "c1_violations", "c2_limited", "c3_violations", "intervention_rate", "backup_rate", "nan_rate")
 
 
 def describe(key: str) -> str:
