@@ -14,7 +14,7 @@ With ``--safety tp,pairs`` it also times the step with the safety layer (``tamar
 active in each listed constraint mode (lookahead horizon 1, contact on) against the same rollout
 with the layer off, printed as a ratio.
 Run: ``python bench/env.py [--scenarios simple,medium,complex] [--batch-sizes ...] [--seeds S]
-[--safety tp,pairs] [--out f.json]``.
+[--safety tp,pairs,none] [--backup-tau 0.3] [--out f.json]``.
 """
 
 from __future__ import annotations
@@ -102,7 +102,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--seeds", type=int, default=0, help="also time B envs under a vmap over this many seeds: "
                                                           "lazy reset against the reset pool")
     ap.add_argument("--safety", default="", help="also time the step with the safety layer active in these "
-                                                  "constraint modes (comma-separated: tp, pairs)")
+                                                  "constraint modes (comma-separated: tp, pairs, none)")
+    ap.add_argument("--backup-tau", type=float, default=None,
+                    help="the layer's backup stage bound (safety.backup_tau) in every timed mode "
+                         "(default: SafetyConfig's)")
     args = ap.parse_args(argv)
     hw = hardware()
     print(f"# environment benchmark on {hw['device']} ({hw['backend']}), JAX {hw['jax']}, {hw['cpu_count']} CPU cores")
@@ -159,7 +162,8 @@ def main(argv=None) -> dict:
             env = make_env(name)
             off = rollout_program(env, args.steps)
             for mode in modes:
-                run = rollout_program(env, args.steps, SafetyConfig(mode="active", constraint=mode))
+                kw = {} if args.backup_tau is None else {"backup_tau": args.backup_tau}
+                run = rollout_program(env, args.steps, SafetyConfig(mode="active", constraint=mode, **kw))
                 for b in csv_ints(args.batch_sizes):
                     keys = jax.random.split(jax.random.PRNGKey(0), b)
                     _, t_off = time_compiled(off, keys, repeats=3, min_seconds=0.0)

@@ -6,7 +6,7 @@
 #   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, tamarl_jax/configs/train_medium_gpu.yaml
 #   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, tamarl_jax/configs/train_medium_gpu.yaml, up to STEPS
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
-#   bench/gpu_suite.sh safety  the env step with the safety layer off and active (tp, pairs), and the layer on the
+#   bench/gpu_suite.sh safety  the env step with the safety layer off and active (tp, pairs, backup only), and the layer on the
 #                              wrap scenario and the blind controller (bench/safety.py; time limits sum to ~8 min)
 #   bench/gpu_suite.sh devices training throughput with the env batch split over 1, 2, 4 and 8 GPUs of one host
 #                              (bench/train.py --devices; counts above the GPUs present are skipped and said so)
@@ -61,8 +61,8 @@ devices)
   run train_devices 540 train.py --scenarios simple --algos ta_mappo --seeds 1 --num-envs 1024 --updates 2 --devices 1,2,4,8
   ;;
 safety)
-  run env_safety 200 env.py --scenarios simple,medium --batch-sizes 1024,4096 --safety tp,pairs --no-reference
-  run safety 280 safety.py --scenario simple --episodes 64 --parts wrap,reach
+  run env_safety 200 env.py --scenarios simple,medium --batch-sizes 1024,4096 --safety tp,pairs,none --no-reference
+  run safety 280 safety.py --scenario simple --episodes 64 --parts wrap,reach --modes "off;monitor;tp;pairs;none,backup_tau=0.3"
   ;;
 learn)
   BUDGET=${BUDGET:-230}

@@ -89,6 +89,15 @@ def parse_variant(text: str, mcfg, rcfg):
     return text.strip() or "base", mcfg, rcfg
 
 
+def _safety_text(c: dict) -> str:
+    """The safety layer's intervention (det. / sto.) and backup rates of an evaluation row, where
+    it ran."""
+    if not np.isfinite(c["intervention_det"]):
+        return ""
+    return (f"  intervention det {c['intervention_det']:.1f}% sto {c['intervention_sto']:.1f}%"
+            f"  backup det {c['backup_det']:.1f}%")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--config", default="simple", help="training YAML path or shipped config name")
@@ -122,10 +131,14 @@ def main(argv=None) -> None:
         curve = []
         for u, es in sorted(by_update.items()):
             mean = lambda k: float(np.mean([float(e[k]) for e in es]))
+            # the safety layer's figures, where the evaluation ran it (NaN otherwise)
+            opt = lambda k: mean(k) if all(e.get(k) not in (None, "") for e in es) else float("nan")
             curve.append({"variant": name, "update": u, "env_steps_per_seed": u * per_update,
                           "completion_det": mean("completion_rate"), "completion_sto": mean("stochastic_completion_rate"),
                           "entangled_det": mean("entanglement_rate"), "entangled_sto": mean("stochastic_entanglement_rate"),
                           "idle_det": mean("idle_rate"), "reward_det": mean("eval_reward"),
+                          "intervention_det": opt("intervention_rate"), "intervention_sto": opt("stochastic_intervention_rate"),
+                          "backup_det": opt("backup_rate"),
                           "completion_det_seeds": " ".join(f"{float(e['completion_rate']):.1f}" for e in es)})
         rows.extend(curve)
         runs.append({"variant": name, "updates": updates, "wall_s": wall, "final": curve[-1]})
@@ -134,14 +147,15 @@ def main(argv=None) -> None:
         for c in curve:
             print(f"  update {c['update']:5d} ({c['env_steps_per_seed']:>9,} env steps/seed): completion det "
                   f"{c['completion_det']:5.1f}%  sto {c['completion_sto']:5.1f}%  entangled det {c['entangled_det']:5.1f}%  "
-                  f"sto {c['entangled_sto']:5.1f}%  idle det {c['idle_det']:5.1f}%", flush=True)
+                  f"sto {c['entangled_sto']:5.1f}%  idle det {c['idle_det']:5.1f}%" + _safety_text(c), flush=True)
     ref = runs[0]["final"]
     print(f"final evaluation, against the first variant ({runs[0]['variant']}):")
     for r in runs:
         f = r["final"]
         print(f"  {r['variant']:40s} completion det {f['completion_det']:5.1f}% ({f['completion_det'] - ref['completion_det']:+5.1f})"
               f"  sto {f['completion_sto']:5.1f}% ({f['completion_sto'] - ref['completion_sto']:+5.1f})  entangled det "
-              f"{f['entangled_det']:5.1f}%  idle det {f['idle_det']:5.1f}%  per seed {f['completion_det_seeds']}")
+              f"{f['entangled_det']:5.1f}%  idle det {f['idle_det']:5.1f}%  per seed {f['completion_det_seeds']}"
+              + _safety_text(f))
     if args.csv:
         with open(args.csv, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))

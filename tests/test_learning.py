@@ -5,6 +5,7 @@ observation or action path leaves it at the random policy's level)."""
 import dataclasses
 import os
 
+import jax
 import numpy as np
 
 from tamarl_jax.train import build, load_config
@@ -19,11 +20,19 @@ TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 # policy completes 0 % on the 16 evaluation layouts, and so does the untrained policy, which the
 # test evaluates as its random baseline (the same compiled evaluation as the trained one). The
 # trained policies' completion depends on the compiled program's rounding (training amplifies
-# it), so the test takes the mean of the deterministic and stochastic policies. Measured (2-core CPU, JAX 0.10.2), deterministic /
-# stochastic: 39.6 / 37.5 % with the suite's XLA flags (tests/conftest.py), 22.9 / 31.2 % at
-# full optimisation, 8.3 / 18.8 % with the chunk alone at full optimisation; the mean is
-# >= 13.5 % in all three, and 0 with no learning (lr 1e-12).
-UPDATES = 100  # 51,200 env steps; the test takes about 3 minutes on a 2-core CPU
+# it), so the test takes the mean of the deterministic and stochastic policies. Measured (2-core
+# CPU, JAX 0.10.2), deterministic / stochastic: 35.4 / 52.1 % with the three programs below at
+# full optimisation (FULL_OPT), the rest of the process at the suite's level 0; earlier, 39.6 /
+# 37.5 % with everything at level 0 and 22.9 / 31.2 % with everything at full optimisation, but
+# 8.3 / 18.8 % with only the chunk and the evaluation at full optimisation (the initial state's
+# rounding differs). The mean is >= 13.5 % in all of them, and 0 with no learning (lr 1e-12).
+UPDATES = 100  # 51,200 env steps
+# The suite compiles at LLVM optimisation level 0 (tests/conftest.py), which compiles these two
+# programs no faster but runs them about 4.5 times slower (the tiny env's step: 386 against
+# 1,858 env steps/s, 2-core CPU). This test runs far more than it compiles, so its training chunk
+# and its evaluation (and the initial state) are compiled at full optimisation, a per-program XLA
+# option: the test took 273 s beside another job, against 380 s alone before (2-core CPU).
+FULL_OPT = {"xla_backend_optimization_level": 3}
 
 
 def test_short_training_beats_a_random_policy():
@@ -33,12 +42,15 @@ def test_short_training_beats_a_random_policy():
                                lr=1e-3, epochs=4, hidden=(64, 64))
     rcfg = dataclasses.replace(rcfg, seeds=1)
     built = build(mcfg)
-    evaluate = evaluator(mcfg, 16, 12345)
-    state = built.init(seed_keys(rcfg))
+    # the product's init, evaluation and training chunk, re-jitted with FULL_OPT (``__wrapped__``:
+    # the function under the product's jax.jit)
+    evaluate = jax.jit(evaluator(mcfg, 16, 12345).__wrapped__, compiler_options=FULL_OPT)
+    chunk = jax.jit(jax.vmap(lambda ts: built.trainer.train_chunk(ts, UPDATES)), compiler_options=FULL_OPT)
+    state = jax.jit(built.init.__wrapped__, compiler_options=FULL_OPT)(seed_keys(rcfg))
     # the untrained policy: a random one (its stochastic policy samples actions around tanh(0))
     _, sto0, _ = evaluate(state.params)
     random_completion = float(np.mean(sto0["completion_rate"]))
-    state, _ = built.chunk(UPDATES)(state)
+    state, _ = chunk(state)
     det, sto, _ = evaluate(state.params)
     trained = float(np.mean(det["completion_rate"])), float(np.mean(sto["completion_rate"]))
     print(f"completion: untrained stochastic {random_completion:.4f}; trained deterministic {trained[0]:.4f}, "

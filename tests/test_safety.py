@@ -327,11 +327,13 @@ def test_off_mode_passes_actions_through():
     ("barrier_rate", 1.5, "safety.barrier_rate must be a number in (0, 1]"),
     ("backup_tau", -0.3, "safety.backup_tau must be null (off) or a number in (0, 10)"),
     ("backup_tau", True, "safety.backup_tau must be null (off) or a number in (0, 10)"),
-    ("constraint", "none", 'safety.backup_tau must be set (a number in (0, 10)) with constraint "none"'),
+    ({"constraint": "none", "backup_tau": None}, None,
+     'safety.backup_tau must be set (a number in (0, 10)) with constraint "none"'),
 ])
 def test_bad_safety_configs_are_refused(field, value, match):
+    kw = field if isinstance(field, dict) else {field: value}
     with pytest.raises(SafetyConfigError, match=match.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[").replace("]", r"\]")):
-        SafetyConfig(**{field: value})
+        SafetyConfig(**kw)
 
 
 def test_train_config_refuses_unknown_and_bad_safety_fields():
@@ -343,5 +345,8 @@ def test_train_config_refuses_unknown_and_bad_safety_fields():
         from_dict({"safety": {"mode": "bogus"}})
     m, r = from_dict({"safety": {"mode": "active", "tau": 0.3}})
     assert m.safety == SafetyConfig(mode="active", tau=0.3)
+    assert from_dict({"safety": {"backup_tau": None}})[0].safety.backup_tau is None   # YAML null: off
+    with pytest.raises(TrainConfigError, match="safety.backup_tau must be null"):
+        from_dict({"safety": {"backup_tau": 12}})
     assert from_dict(to_dict(m, r)) == (m, r)
     assert dataclasses.replace(m.safety, mode="off").for_evaluation().mode == "monitor"

@@ -32,7 +32,8 @@ class SafetyConfig:
     with r(s) the pair's current a1 |Lk|: a pair may approach tau by at most the fraction gamma
     of its remaining margin per step (and must recede by that fraction of its excess when above
     tau); gamma = 1 is the plain bound r(s') <= tau. In (0, 1].
-    backup_tau: the backup (recovery) stage, None (off) or a bound in (0, 10): after the
+    backup_tau: the backup (recovery) stage, None (off) or a bound in (0, 10), default 0.4 (the
+    release threshold of |Lk|; chosen on the blind controller, docs/safety.md): after the
     projection, both arms of every pair whose current risk a1 |Lk_jk(s)| is at or above
     backup_tau execute the backup action instead, straight at their shortest rest length (the
     idle pose), which the rate-limited command reaches within a few control steps and under
@@ -53,7 +54,7 @@ class SafetyConfig:
     barrier_rate: float = 1.0
     lookahead_contact: bool = True
     eval_monitor: bool = True
-    backup_tau: Optional[float] = None
+    backup_tau: Optional[float] = 0.4
 
     def __post_init__(self):
         def need(ok, field, allowed):
