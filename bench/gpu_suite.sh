@@ -62,7 +62,7 @@ devices)
   ;;
 safety)
   run env_safety 200 env.py --scenarios simple,medium --batch-sizes 1024,4096 --safety tp,pairs,none --no-reference
-  run safety 280 safety.py --scenario simple --episodes 64 --parts wrap,reach --modes "off;monitor;tp;pairs;none,backup_tau=0.3"
+  run safety 280 safety.py --scenario simple --episodes 64 --parts wrap,reach --modes "off;monitor;tp;pairs;none"
   ;;
 learn)
   BUDGET=${BUDGET:-230}

@@ -9,7 +9,7 @@ For one environment state s and a proposed joint action a0 (N, A) in [-1, 1]:
    b = r(s) + gamma (tau - r(s)) of the discrete-time control-barrier condition on
    h = tau - r, where r(s) is the pair's current risk and gamma ``barrier_rate`` (gamma = 1: b =
    tau);
-3. the backup stage (``backup_tau``, off by default): both arms of every pair whose current
+3. the backup stage (``backup_tau``, default 0.4; None turns it off): both arms of every pair whose current
    risk a1 |Lk_jk(s)| is at or above backup_tau take the backup action, straight at the
    shortest rest length (the idle pose), instead of the projected one. This is a simplex-style
    recovery controller on the measured state: it acts where the linearisation of one control
@@ -153,16 +153,18 @@ def make_layer(env, cfg: SafetyConfig, qp=project_qp, risk_model=None):
             return action, SafetyInfo.zeros(n, action.dtype)
         dtype = es.rod.x.dtype
         a_in = action.reshape(-1).astype(dtype)
+        # the pairs' measured risk a1 |Lk(s)|, where the backup stage or constraint "none" reads it
+        r_pairs = None if cfg.projects and cfg.backup_tau is None else a1 * jnp.abs(pair_linking(es.rod.x))
         if cfg.projects:
             a_safe, info = project(action, es, a_in, dtype)
         else:
-            r_now = a1 * jnp.max(jnp.abs(pair_linking(es.rod.x)))
+            r_now = jnp.max(r_pairs)
             a_safe, info = action, SafetyInfo.zeros(n, action.dtype).replace(risk=r_now, risk_projected=r_now)
         hot = jnp.zeros((n,), bool)
         if cfg.backup_tau is not None:
             # both arms of every pair at or above backup_tau now: the backup action
             pj, pk = pair_index(n)
-            over = a1 * jnp.abs(pair_linking(es.rod.x)) >= cfg.backup_tau
+            over = r_pairs >= cfg.backup_tau
             hot = jnp.zeros((n,), bool).at[pj].max(over).at[pk].max(over)
             a_safe = jnp.where(hot[:, None], retract_action(env.p, action.dtype)[None], a_safe)
         delta = jax.lax.stop_gradient(a_safe - action)
