@@ -1,15 +1,22 @@
-"""Throughput of the whole training program (rollout + PPO update) for MAPPO and TA-MAPPO.
+"""Throughput of the whole training program (rollout + update) for every algorithm: the PPO
+family (MAPPO, TA-MAPPO, HAPPO, HATRPO) and the off-policy algorithms (MADDPG, MASAC, QDDPG,
+MAAC, FACMAC and their ``ta_`` variants; ``--grad-steps`` gradient steps of ``--batch-size``
+joint transitions per update, learning from the first update on).
 
 For each scenario, algorithm and number of seeds trained together under vmap, compiles one
 chunk of ``--updates`` updates, runs it once to warm up and once timed, and reports env steps
 per second summed over seeds (seeds x num_envs x rollout_len x updates / wall), with the
-compile time. Runs unchanged on CPU or GPU. ``--devices 1,2,4`` splits the environment batch over
+compile time; for the off-policy algorithms also gradient steps per second summed over seeds,
+and each algorithm's env steps/s against MAPPO's measured in the same process where
+``--algos`` includes mappo. Runs unchanged on CPU or GPU. ``--devices 1,2,4`` splits the environment batch over
 that many devices (``train.sharding``; num_envs is the global batch) and prints each count's
 throughput against one device's, measured in the same process; on a CPU, host devices for this
 come from ``XLA_FLAGS=--xla_force_host_platform_device_count=K`` (they share the same cores, so
 this checks the sharded program, not a speed-up).
 
     python bench/train.py --scenarios simple,medium,complex --seeds 1,4,16 --num-envs 16 --updates 2 --out bench_train.json
+    python bench/train.py --scenarios simple --algos mappo,maddpg,masac,qddpg,maac,facmac,ta_masac --seeds 1 \
+        --rollout-len 4 --grad-steps 4
 """
 
 from __future__ import annotations
@@ -26,23 +33,37 @@ import jax
 
 from bench.common import csv_ints, hardware, write_json
 from tamarl_jax.algos import MAPPOConfig, make_train
+from tamarl_jax.algos.off_policy import ALGOS as OFF_POLICY, OffPolicyConfig
 from tamarl_jax.train import build
 
 
+def off_policy_config(scenario: str, algo: str, num_envs: int, rollout_len: int, updates: int, grad_steps: int,
+                      batch_size: int) -> OffPolicyConfig:
+    """An off-policy config that learns from its first update (learning_starts 0)."""
+    return OffPolicyConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
+                                    num_updates=updates, grad_steps=grad_steps, batch_size=batch_size,
+                                    learning_starts=0)
+
+
 def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: int, updates: int, epochs: int,
-            minibatch: int = 0, devices: int = 1) -> dict:
+            minibatch: int = 0, devices: int = 1, grad_steps: int = 4, batch_size: int = 128) -> dict:
     """Figures of one configuration; ``minibatch`` 0 keeps MAPPOConfig's default minibatch size
     (or the whole batch where that does not divide it)."""
-    cfg = MAPPOConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
-                               num_updates=updates, epochs=epochs)
-    tr = make_train(cfg)
-    n = tr.env.n_arms
+    off = algo in OFF_POLICY
+    if off:
+        cfg = off_policy_config(scenario, algo, num_envs, rollout_len, updates, grad_steps, batch_size)
+    else:
+        cfg = MAPPOConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
+                                   num_updates=updates, epochs=epochs)
+    tr = make_train(cfg) if not off else None
+    n = (tr.env if tr else build(cfg).trainer.env).n_arms
     batch = rollout_len * num_envs * n
-    if minibatch and batch % minibatch:
-        raise SystemExit(f"--minibatch-size {minibatch} must divide the batch of {batch} agent transitions")
-    mb = minibatch or (cfg.minibatch_size if batch % cfg.minibatch_size == 0 else batch)
-    if mb != cfg.minibatch_size:
-        cfg = dataclasses.replace(cfg, minibatch_size=mb)
+    if not off:
+        if minibatch and batch % minibatch:
+            raise SystemExit(f"--minibatch-size {minibatch} must divide the batch of {batch} agent transitions")
+        mb = minibatch or (cfg.minibatch_size if batch % cfg.minibatch_size == 0 else batch)
+        if mb != cfg.minibatch_size:
+            cfg = dataclasses.replace(cfg, minibatch_size=mb)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     b = build(cfg)  # the training driver's programs, placed as it places them
     sh = b.shardings(keys, devices)
@@ -58,12 +79,16 @@ def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: in
     state, metrics = jax.block_until_ready(compiled(state))
     wall = time.perf_counter() - t0
     steps = seeds * num_envs * rollout_len * updates
+    loss = metrics["critic_loss"] if off else metrics["loss"]
     return {"scenario": scenario, "algo": algo, "seeds": seeds, "devices": devices, "num_envs": num_envs,
             "rollout_len": rollout_len,
-            "updates": updates, "epochs": epochs, "n_arms": n, "minibatch_size": cfg.minibatch_size,
+            "updates": updates, "epochs": None if off else epochs, "n_arms": n,
+            "minibatch_size": batch_size if off else cfg.minibatch_size,
+            "grad_steps_per_update": grad_steps if off else None,
+            "grad_steps_per_s": seeds * updates * grad_steps / wall if off else None,
             "agent_transitions_per_update": batch, "init_s": init_s, "compile_s": compile_s, "wall_s": wall,
             "env_steps": steps, "env_steps_per_s": steps / wall, "updates_per_s": seeds * updates / wall,
-            "finite_loss": bool(jax.numpy.all(jax.numpy.isfinite(metrics["loss"])))}
+            "finite_loss": bool(jax.numpy.all(jax.numpy.isfinite(loss)))}
 
 
 def main(argv=None) -> None:
@@ -77,6 +102,8 @@ def main(argv=None) -> None:
     ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--minibatch-size", type=int, default=0,
                     help="minibatch size (0: MAPPOConfig's default; the simple config uses 1024)")
+    ap.add_argument("--grad-steps", type=int, default=4, help="off-policy gradient steps per update")
+    ap.add_argument("--batch-size", type=int, default=128, help="off-policy joint transitions per gradient step")
     ap.add_argument("--devices", default="1", help="comma-separated device counts to split the env batch over")
     ap.add_argument("--out", help="write results JSON here")
     args = ap.parse_args(argv)
@@ -91,17 +118,18 @@ def main(argv=None) -> None:
                         print(f"devices {dev}: skipped, JAX sees {len(jax.devices())} device(s)", flush=True)
                         continue
                     r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs,
-                                args.minibatch_size, dev)
+                                args.minibatch_size, dev, args.grad_steps, args.batch_size)
                     rows.append(r)
+                    grad = f"  {r['grad_steps_per_s']:8.1f} grad steps/s" if r["grad_steps_per_s"] else ""
                     print(f"{scenario:8s} {algo:9s} seeds {seeds:3d} devices {dev:2d} envs {args.num_envs:4d} "
                           f"T {args.rollout_len:3d} arms {r['n_arms']:2d} batch {r['agent_transitions_per_update']:6d} "
                           f"mb {r['minibatch_size']:5d}: {r['env_steps_per_s']:10.1f} env steps/s  compile "
-                          f"{r['compile_s']:6.1f}s  wall {r['wall_s']:6.2f}s  finite {r['finite_loss']}", flush=True)
+                          f"{r['compile_s']:6.1f}s  wall {r['wall_s']:6.2f}s  finite {r['finite_loss']}{grad}", flush=True)
     by = {(r["scenario"], r["seeds"], r["algo"], r["devices"]): r["env_steps_per_s"] for r in rows}
     for (scenario, seeds, algo, dev), v in by.items():  # against the same process's references
         ref = by.get((scenario, seeds, "mappo", dev))
-        if algo == "ta_mappo" and ref:
-            print(f"{scenario:8s} seeds {seeds:3d} devices {dev:2d}: ta_mappo / mappo env steps/s = {v / ref:.2f}")
+        if algo != "mappo" and ref:
+            print(f"{scenario:8s} seeds {seeds:3d} devices {dev:2d}: {algo} / mappo env steps/s = {v / ref:.2f}")
         one = by.get((scenario, seeds, algo, 1))
         if dev > 1 and one:
             print(f"{scenario:8s} {algo:9s} seeds {seeds:3d}: {dev} devices / 1 device env steps/s = {v / one:.2f} "

@@ -8,7 +8,9 @@ import math
 import os
 import sys
 
-ALGOS = ("mappo", "ta_mappo", "happo", "hatrpo")  # algos.mappo.ALGOS, likewise
+# algos.registry.ALGOS, likewise
+ALGOS = ("mappo", "ta_mappo", "happo", "hatrpo", "maddpg", "ta_maddpg", "masac", "ta_masac", "qddpg", "ta_qddpg",
+         "maac", "ta_maac", "facmac", "ta_facmac")
 BASELINES = ("reach", "no_cross", "shape_check")  # envs.scripted.BASELINES, repeated so that parsing does not import JAX
 SAFETY_MODES = ("off", "monitor", "active")  # safety.MODES, likewise
 

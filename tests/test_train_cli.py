@@ -264,7 +264,7 @@ def test_scripted_baseline_evaluation_matches_a_direct_rollout(simple_reach_stat
     from tamarl_jax.envs import scripted
     from tamarl_jax.train.evaluate import evaluate_scripted
 
-    from tamarl_jax.algos.mappo import ALGOS
+    from tamarl_jax.algos.registry import ALGOS
 
     assert cli.BASELINES == scripted.BASELINES
     assert set(cli.ALGOS) == set(ALGOS)  # the CLI's copy of the algorithm names

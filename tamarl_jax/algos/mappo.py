@@ -40,10 +40,10 @@ from tamarl_jax.algos import networks as nets
 from tamarl_jax.algos.gae import gae
 from tamarl_jax.algos.losses import clipped_surrogate
 from tamarl_jax.algos.obs_norm import RunningMoments
+from tamarl_jax.algos.rollout import EPISODE_KEYS, SAFETY_KEYS, SCHEDULER_EPISODE_KEYS, EnvBatch, reduce_records, step_record
 from tamarl_jax.algos.scheduler import CARRY_KEY, Scheduler, SchedulerConfig
 from tamarl_jax.algos.value_norm import ValueNorm
-from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper
-from tamarl_jax.safety import SafetyConfig, make_layer, safety_metrics
+from tamarl_jax.safety import SafetyConfig
 from tamarl_jax.topology import dynamic_discount
 
 ALGOS = {
@@ -304,12 +304,7 @@ class TrainState:
     sched: Any = None
 
 
-# the learned scheduler's episode metrics: its return (eq. 25) and its rejected choices (0 by construction)
-SCHEDULER_EPISODE_KEYS = ("scheduler_return", "scheduler_rejected")
-SAFETY_KEYS = ("safety_intervention_rate", "safety_correction", "safety_violation_steps", "safety_qp_fallbacks",
-               "safety_backup_rate")
-EPISODE_KEYS = ("episode_return", "episode_return_eval", "completion_rate", "episode_entangled", "idle_rate",
-                "c1_violations", "c2_limited", "c3_violations")
+__all__ = ["EPISODE_KEYS", "SAFETY_KEYS", "SCHEDULER_EPISODE_KEYS"]  # re-exported from algos.rollout
 
 
 @dataclasses.dataclass(frozen=True)
@@ -481,28 +476,13 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         policy = actor.apply
     critic = nets.Critic(hidden=cfg.hidden, risk_classes=3 if cfg.risk_head_coef > 0 else 0)
     tx = _optimizer(cfg, cfg.check_batch(n))
-    venv = VmapWrapper(env)
-    auto = AutoResetWrapper(venv)
-    topo_cfg = getattr(env, "topo_cfg", None)
-    control_steps = getattr(getattr(getattr(env, "cfg", None), "schedule", None), "control_steps", 1)
-    v_reset = auto.reset
-    safety_layer = jax.vmap(make_layer(env, cfg.safety)) if cfg.safety.enabled else None
+    envs = EnvBatch(env, cfg.num_envs, cfg.reset_pool, cfg.safety)
+    topo_cfg, control_steps = envs.topo_cfg, envs.control_steps
+    safety_layer = envs.layer
     sched = Scheduler(env, cfg.scheduler) if cfg.scheduler.learned else None
     if sched is not None and cfg.rollout_len % control_steps:
         raise ConfigError(f"mappo.rollout_len must be a multiple of schedule.control_steps = {control_steps} with the "
                           f"learned scheduler (its decisions fall on schedule-step boundaries), got {cfg.rollout_len}")
-
-    def v_step(s, act, pool, pool_index):
-        """Auto-resetting step of the batch of envs (from ``pool`` when ``cfg.reset_pool``) that
-        also returns the pre-reset (global states, observations, topology statuses) and the new
-        pool index."""
-        em = s.info["episode_metrics"]
-        nxt = venv.step(s, act)
-        final = (nxt.info["global_state"], nxt.obs, nxt.pipeline_state.topo.status)
-        if pool is None:
-            return auto.reset_done(nxt, em), final, pool_index
-        s2, pool_index = auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
-        return s2, final, pool_index
 
     def inputs(params, obs, gs=None):
         """The networks' inputs: ``obs`` (and ``gs``) normalised by ``params["obs_norm"]``; unchanged without obs_norm."""
@@ -541,7 +521,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         params = {"actor": a_params, "critic": critic.init(k_c, gs, obs)}
         if hooks.aux_params is not None:
             params["aux"] = hooks.aux_params
-        es = v_reset(jax.random.split(k_env, cfg.num_envs))
+        es = envs.reset(k_env)
         if not per_agent:
             opt_state = tx.init(params)
         else:
@@ -580,7 +560,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         v = vn.denormalize(v_raw)
         status = s.pipeline_state.topo.status
         gamma = step_discount(cfg, status, topo_cfg, control_steps)
-        s2, (final_gs, final_obs, next_status), pool_index = v_step(s, act, pool, pool_index)
+        s2, (final_gs, final_obs, next_status), pool_index = envs.step(s, act, pool, pool_index)
         boot = truncation_bootstrap(cfg, gamma, s2.info["truncated"], values(params, vn, final_gs, final_obs))
         reward = s2.info["arm_rewards"]
         bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
@@ -594,17 +574,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
                         done=s2.done, gamma=gamma, bootstrap=boot, status=status, next_status=next_status,
                         sched=rec, sched_reward=s_rew)
-        ep_done = s2.info["episode_done"]
-        ep = {k_: jnp.sum(ep_done * s2.info["episode_metrics"][k_]) for k_ in EPISODE_KEYS}
-        ep["episode_entangle_events"] = jnp.sum(ep_done * s2.info["episode_metrics"]["episode_entangle_events"])
-        if sched is not None:
-            for k_ in SCHEDULER_EPISODE_KEYS:
-                ep[k_] = jnp.sum(ep_done * s2.info["episode_metrics"][k_])
-        ep["episodes"] = jnp.sum(ep_done)
-        ep["step_reward"] = jnp.mean(reward)
-        ep["nonfinite_steps"] = jnp.sum(bad)
-        if safety_layer is not None:
-            ep.update(safety_metrics(sinfo))
+        ep = step_record(s2, reward, bad, sinfo if safety_layer is not None else None, sched is not None)
         return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
     bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))
@@ -612,8 +582,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
     def collect(ts: TrainState):
         """One rollout of ``rollout_len`` steps of the batch of envs with the current policy."""
         key, k_pool = jax.random.split(ts.key)
-        pool = auto.reset_pool(jax.random.split(k_pool, cfg.num_envs), cfg.reset_pool) if cfg.reset_pool else None
-        pool_index = jnp.zeros((cfg.num_envs,), jnp.int32)
+        pool, pool_index = envs.pool(k_pool)
         (_, _, es, key, _, pool_index), (traj, ep) = jax.lax.scan(
             rollout_step, (ts.params, ts.value_norm, ts.env_state, key, pool, pool_index), None, cfg.rollout_len)
         return traj, ep, es, key, pool_index
@@ -657,22 +626,9 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
             st = params[STATS_KEY]
             params = {**params, STATS_KEY: {"obs": st["obs"].update(traj.obs),
                                             "global_state": st["global_state"].update(traj.global_state)}}
-        sums = jax.tree.map(jnp.sum, ep)
-        count = sums.pop("episodes")
-        step_reward = jnp.mean(ep["step_reward"])
-        sums.pop("step_reward")
-        nonfinite = sums.pop("nonfinite_steps")
-        safety = {k_: jnp.mean(ep[k_]) for k_ in SAFETY_KEYS if k_ in ep}
-        for k_ in safety:
-            sums.pop(k_)
-        nan = jnp.float32(jnp.nan)
-        metrics = {k_: jnp.where(count > 0, v_ / jnp.maximum(count, 1), nan) for k_, v_ in sums.items()}
+        metrics = reduce_records(ep, cfg.reset_pool, pool_index)
         steps = ts.env_steps + t * e
-        reused = jnp.sum(jnp.maximum(pool_index - cfg.reset_pool, 0)) if cfg.reset_pool else jnp.zeros((), jnp.int32)
-        metrics.update(safety)
-        metrics.update(info, episodes=count, step_reward=step_reward, nonfinite_steps=nonfinite, env_steps=steps,
-                       reset_pool_reused=reused,
-                       update=ts.update + 1,
+        metrics.update(info, env_steps=steps, update=ts.update + 1,
                        value_mean=vn.stats()[0], value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]))
         ts = ts.replace(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,
                         update=ts.update + 1, env_steps=steps, sched=sched_state)

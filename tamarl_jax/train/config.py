@@ -1,7 +1,10 @@
 """Training-run configuration: a YAML file with ``algo``, ``scenario``, ``env`` (env config
-overrides), ``mappo`` (``MAPPOConfig`` fields), ``safety`` (``safety.SafetyConfig`` fields),
-``scheduler`` (``algos.scheduler.SchedulerConfig`` fields) and ``run`` (``RunConfig`` fields)
-sections."""
+overrides), ``mappo`` (``MAPPOConfig`` fields: the on-policy algorithms), ``offpolicy``
+(``algos.off_policy.OffPolicyConfig`` fields: the off-policy algorithms), ``safety``
+(``safety.SafetyConfig`` fields), ``scheduler`` (``algos.scheduler.SchedulerConfig`` fields) and
+``run`` (``RunConfig`` fields) sections. A file may hold both algorithm sections, so one config
+serves every algorithm: the section of the chosen ``algo`` is used, the other is checked for
+unknown fields and otherwise unused."""
 
 from __future__ import annotations
 
@@ -11,7 +14,10 @@ from typing import Any
 
 import yaml
 
-from tamarl_jax.algos.mappo import ALGOS, ConfigError, MAPPOConfig
+from tamarl_jax.algos import registry
+from tamarl_jax.algos.mappo import ConfigError, MAPPOConfig
+from tamarl_jax.algos.off_policy import ConfigError as OffPolicyConfigError
+from tamarl_jax.algos.off_policy import OffPolicyConfig
 from tamarl_jax.algos.scheduler import SchedulerConfig, SchedulerConfigError
 from tamarl_jax.safety import SafetyConfig, SafetyConfigError
 
@@ -68,7 +74,7 @@ class RunConfig:
         return self
 
 
-TOP_KEYS = ("algo", "scenario", "env", "mappo", "safety", "scheduler", "run")
+TOP_KEYS = ("algo", "scenario", "env", "mappo", "offpolicy", "safety", "scheduler", "run")
 
 
 def _fields(section: str, data: Any, cls) -> dict:
@@ -81,29 +87,35 @@ def _fields(section: str, data: Any, cls) -> dict:
         if k not in names:
             raise TrainConfigError(f"unknown field {section}.{k}; allowed: {sorted(names)}")
     out = dict(data)
-    if "hidden" in out and isinstance(out["hidden"], list):
-        out["hidden"] = tuple(out["hidden"])
+    for k in ("hidden", "critic_hidden"):
+        if k in out and isinstance(out[k], list):
+            out[k] = tuple(out[k])
     return out
 
 
 def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, updates: int | None = None
-              ) -> tuple[MAPPOConfig, RunConfig]:
-    """(MAPPOConfig, RunConfig) from a parsed config mapping and command-line overrides."""
+              ) -> tuple[MAPPOConfig | OffPolicyConfig, RunConfig]:
+    """(MAPPOConfig or OffPolicyConfig, as ``algo`` needs, and RunConfig) from a parsed config
+    mapping and command-line overrides (``updates``: num_updates)."""
     if not isinstance(data, dict):
         raise TrainConfigError(f"config top level must be a mapping, got {type(data).__name__}")
     for k in data:
         if k not in TOP_KEYS:
             raise TrainConfigError(f"unknown top-level field {k!r}; allowed: {list(TOP_KEYS)}")
     algo = algo or data.get("algo", "ta_mappo")
-    if algo not in ALGOS:
-        raise TrainConfigError(f"algo must be one of {sorted(ALGOS)}, got {algo!r}")
+    if algo not in registry.ALGOS:
+        raise TrainConfigError(f"algo must be one of {list(registry.ALGOS)}, got {algo!r}")
     env = data.get("env") or {}
     if not isinstance(env, dict):
         raise TrainConfigError(f"env must be a mapping of env config overrides, got {type(env).__name__}")
-    mappo = _fields("mappo", data.get("mappo"), MAPPOConfig)
-    for k in ("algo", "scenario", "env_overrides"):
-        if k in mappo:
-            raise TrainConfigError(f"mappo.{k} is set at the top level ({'env' if k == 'env_overrides' else k}:)")
+    sections = {"mappo": _fields("mappo", data.get("mappo"), MAPPOConfig),
+                "offpolicy": _fields("offpolicy", data.get("offpolicy"), OffPolicyConfig)}
+    for name, sec in sections.items():
+        for k in ("algo", "scenario", "env_overrides"):
+            if k in sec:
+                raise TrainConfigError(f"{name}.{k} is set at the top level ({'env' if k == 'env_overrides' else k}:)")
+    section = registry.config_section(algo)
+    mappo = sections[section]
     if updates is not None:
         mappo["num_updates"] = updates
     run = _fields("run", data.get("run"), RunConfig)
@@ -111,15 +123,15 @@ def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, upd
         run["seeds"] = seeds
     try:
         if "safety" in mappo:
-            raise TrainConfigError("mappo.safety is set at the top level (safety:)")
+            raise TrainConfigError(f"{section}.safety is set at the top level (safety:)")
         if "scheduler" in mappo:
-            raise TrainConfigError("mappo.scheduler is set at the top level (scheduler:)")
+            raise TrainConfigError(f"{section}.scheduler is set at the top level (scheduler:)")
         safety = SafetyConfig(**_fields("safety", data.get("safety"), SafetyConfig))
         scheduler = SchedulerConfig(**_fields("scheduler", data.get("scheduler"), SchedulerConfig))
-        mcfg = MAPPOConfig.for_algo(algo, scenario=data.get("scenario", "simple"), env_overrides=env, safety=safety,
+        mcfg = registry.config_class(algo).for_algo(algo, scenario=data.get("scenario", "simple"), env_overrides=env, safety=safety,
                                     scheduler=scheduler, **mappo)
         rcfg = RunConfig(**run).validate()
-    except (ConfigError, SafetyConfigError, SchedulerConfigError) as e:
+    except (ConfigError, OffPolicyConfigError, SafetyConfigError, SchedulerConfigError) as e:
         raise TrainConfigError(str(e)) from None
     except TypeError as e:
         raise TrainConfigError(f"bad config value: {e}") from None
@@ -156,7 +168,7 @@ def resolve_config(name_or_path: str) -> str:
                            f"config: {', '.join(config_names())})")
 
 
-def load_config(path: str = DEFAULT_CONFIG, **overrides) -> tuple[MAPPOConfig, RunConfig]:
+def load_config(path: str = DEFAULT_CONFIG, **overrides) -> tuple[MAPPOConfig | OffPolicyConfig, RunConfig]:
     """Parse and validate a training YAML (a path or a shipped config's name, see
     ``resolve_config``); ``overrides`` as in ``from_dict``."""
     path = resolve_config(path)
@@ -168,11 +180,14 @@ def load_config(path: str = DEFAULT_CONFIG, **overrides) -> tuple[MAPPOConfig, R
     return from_dict(data, **overrides)
 
 
-def to_dict(mcfg: MAPPOConfig, rcfg: RunConfig) -> dict:
+def to_dict(mcfg: MAPPOConfig | OffPolicyConfig, rcfg: RunConfig) -> dict:
     """The config mapping that ``from_dict`` turns back into (mcfg, rcfg)."""
     m = dataclasses.asdict(mcfg)
+    section = registry.config_section(mcfg.algo)
     algo, scenario, env, safety = m.pop("algo"), m.pop("scenario"), m.pop("env_overrides"), m.pop("safety")
     scheduler = m.pop("scheduler")
-    m["hidden"] = list(m["hidden"])
-    return {"algo": algo, "scenario": scenario, "env": env, "mappo": m, "safety": safety, "scheduler": scheduler,
+    for k in ("hidden", "critic_hidden"):
+        if k in m:
+            m[k] = list(m[k])
+    return {"algo": algo, "scenario": scenario, "env": env, section: m, "safety": safety, "scheduler": scheduler,
             "run": dataclasses.asdict(rcfg)}

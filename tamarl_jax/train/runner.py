@@ -13,7 +13,9 @@ from typing import Callable
 import jax
 import numpy as np
 
-from tamarl_jax.algos.mappo import SAFETY_KEYS, SCHEDULER_EPISODE_KEYS, MAPPOConfig, Trainer, make_train
+from tamarl_jax.algos.mappo import SAFETY_KEYS, SCHEDULER_EPISODE_KEYS, MAPPOConfig, Trainer
+from tamarl_jax.algos.off_policy import METRIC_KEYS as OFF_POLICY_KEYS
+from tamarl_jax.algos.registry import make_train
 from tamarl_jax.algos.scheduler import METRIC_KEYS as SCHED_METRIC_KEYS
 from tamarl_jax.train import checkpoint as ckpt
 from tamarl_jax.train import sharding as shd
@@ -125,7 +127,8 @@ def seed_keys(rcfg: RunConfig) -> jax.Array:
 
 
 def _rows(metrics: dict) -> list[dict]:
-    keys = tuple(k for k in LOG_KEYS + TRUST_REGION_KEYS + SCHEDULER_KEYS + SAFETY_KEYS if k in metrics)  # the algorithm's own
+    keys = tuple(k for k in LOG_KEYS + TRUST_REGION_KEYS + SCHEDULER_KEYS + OFF_POLICY_KEYS + SAFETY_KEYS
+                 if k in metrics)  # the algorithm's own
     m = {k: np.asarray(metrics[k]) for k in keys}
     s, n = m["update"].shape
     rows = []

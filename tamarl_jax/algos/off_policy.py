@@ -1,0 +1,517 @@
+"""The off-policy algorithms (MADDPG, MASAC, QDDPG, MAAC, FACMAC and their topology-aware
+variants) as one jit/vmap-able program: the collect-insert-sample-update scan.
+
+One update = a ``lax.scan`` of ``rollout_len`` steps of ``num_envs`` auto-resetting
+environments (``algos.rollout``), each step's joint transitions inserted into the replay buffer
+(``algos.replay``), then ``grad_steps`` gradient steps (a second ``lax.scan``), each on a batch
+of ``batch_size`` joint transitions sampled from it: a critic step, an actor step, a temperature
+step for the stochastic actors, and Polyak averaging of the target networks,
+theta' <- (1 - tau) theta' + tau theta. ``Trainer.train_chunk(state, n)`` scans ``n`` updates
+and ``jax.jit(jax.vmap(trainer.train))(keys)`` trains several seeds in one program, replay
+buffers included: they are part of the state, so checkpoints carry them and a resumed run
+continues bit for bit.
+
+The algorithms differ only in their networks and losses (``ALGOS``: one module each,
+``maddpg``, ``masac``, ``qddpg``, ``maac``, ``facmac``, returning a ``Losses``). Common to all:
+a parameter-shared actor over the local observations (they carry the arm one-hot); critics on the
+global state and the joint action; observations and global states normalised by running moments
+(``params["obs_norm"]``, updated after each rollout, as in MAPPO); uniform random actions for the
+first ``learning_starts`` env steps, and no gradient step before them.
+
+A stored transition is (o, s, a, r, o', s', d, status): local observations (N, O), global state
+(G,), the executed action (N, A) (after the safety layer: the critic learns the value of what
+the arms did), the arms' rewards (N,), the pre-reset next observations and global state, the
+discount d = gamma_t (1 - terminal) and the topology status of s_t. gamma_t is eq. 28's discount
+of the status of s_t with ``dynamic_discount``, else ``gamma``, per schedule step
+(``discount_per_schedule_step``: raised to 1 / control_steps). The window end is terminal with
+``time_limit = "terminal"`` (the critic then sees the time left), a truncation that bootstraps
+with ``"bootstrap"``. TD targets are r + d Q'(s', a') with each algorithm's a' and Q'.
+
+TA variants (``ta_<algo>``): the topology state and reward in the environment, the dynamic
+discount, and the dual experience pool: a transition is risky when the status of s_t or of s_t+1
+is WARNING or ENTANGLED (or TP(s_t) >= ``risky_tp`` when set); risky transitions go to a second
+buffer of ``risky_buffer_size`` rows, and each batch takes round(alpha_mix B) transitions from
+the normal pool and the rest from the risky one while both hold data (``replay.sample_mixed``).
+Each switch is a separate field, for ablations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from tamarl_jax.algos.networks import squashed_log_prob
+from tamarl_jax.algos.obs_norm import RunningMoments
+from tamarl_jax.algos.replay import Replay, sample_mixed
+from tamarl_jax.algos.rollout import EnvBatch, reduce_records, step_record
+from tamarl_jax.algos.scheduler import SchedulerConfig
+from tamarl_jax.safety import SafetyConfig
+from tamarl_jax.topology import WARNING, dynamic_discount
+
+TA_SWITCHES = ("topology_state", "topology_reward", "dynamic_discount", "dual_pool")
+FAMILIES = ("maddpg", "masac", "qddpg", "maac", "facmac")
+# algo name -> (loss family, value of every TA switch)
+ALGOS = {**{f: (f, False) for f in FAMILIES}, **{f"ta_{f}": (f, True) for f in FAMILIES}}
+STATS_KEY = "obs_norm"
+# the off-policy update's metrics (per update; the losses and Q averaged over its gradient steps, NaN
+# before learning starts): replay_size / risky_size rows held by the normal / risky pool,
+# risky_share the share of the sampled batches drawn from the risky pool, risky_transitions the
+# risky transitions collected in the update, grad_steps the gradient steps taken so far
+METRIC_KEYS = ("critic_loss", "actor_loss", "q_mean", "alpha", "policy_entropy", "replay_size", "risky_size",
+               "risky_share", "risky_transitions", "grad_steps")
+
+
+class ConfigError(ValueError):
+    """An off-policy configuration field is out of range; the message names the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class OffPolicyConfig:
+    """Static configuration of an off-policy run (a YAML ``offpolicy:`` section).
+
+    algo: one of ``ALGOS``. scenario / env_overrides: the environment, as in ``MAPPOConfig``.
+    topology_state / topology_reward / dynamic_discount / dual_pool: the TA switches (set from
+    ``algo`` by ``for_algo``). num_envs: parallel envs per seed. rollout_len: env steps per
+    update. num_updates: updates of ``train``. grad_steps: gradient steps per update.
+    batch_size: joint transitions per gradient step (Table 3: 128). buffer_size: rows of the
+    (normal) replay buffer. risky_buffer_size: rows of the risky pool. alpha_mix: the share of a
+    batch drawn from the normal pool (SPEC: 0.7). risky_tp: TP threshold that also makes a
+    transition risky (None: the status alone). learning_starts: env steps per seed of uniform
+    random actions before learning. actor_lr / critic_lr (Table 3: 1e-4) / alpha_lr: Adam rates.
+    gamma: discount per schedule step. tau: Polyak rate of the target networks. max_grad_norm:
+    global-norm gradient clip (0: none). hidden / critic_hidden: MLP widths. explore_noise:
+    standard deviation of the Gaussian exploration noise of the deterministic actors, added
+    before the tanh (in units of the pre-squash action). init_alpha: initial entropy temperature
+    of the stochastic actors; target_entropy: their temperature's target entropy per arm [nats]
+    (None: -A). n_quantiles / huber_kappa: QDDPG's quantiles and Huber threshold. attention_heads
+    / attention_embed: MAAC's critic. mixing_embed: FACMAC's mixer width. reward_scale: factor
+    on the stored rewards. obs_norm / obs_norm_std_min / discount_per_schedule_step / time_limit
+    / reset_pool / safety / dynamic_concurrency: as in ``MAPPOConfig``. scheduler: must be the
+    greedy rule (the learned scheduler trains with MAPPO's on-policy update only).
+    """
+
+    algo: str = "ta_masac"
+    scenario: str = "simple"
+    env_overrides: dict = dataclasses.field(default_factory=dict)
+    topology_state: bool = True
+    topology_reward: bool = True
+    dynamic_discount: bool = True
+    dual_pool: bool = True
+    num_envs: int = 16
+    rollout_len: int = 4
+    num_updates: int = 1000
+    grad_steps: int = 4
+    batch_size: int = 128
+    buffer_size: int = 50_000
+    risky_buffer_size: int = 10_000
+    alpha_mix: float = 0.7
+    risky_tp: Optional[float] = None
+    learning_starts: int = 1024
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    alpha_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    max_grad_norm: float = 10.0
+    hidden: tuple = (128, 128)
+    critic_hidden: tuple = (256, 256)
+    explore_noise: float = 0.3
+    init_alpha: float = 0.1
+    target_entropy: Optional[float] = None
+    n_quantiles: int = 32
+    huber_kappa: float = 1.0
+    attention_heads: int = 4
+    attention_embed: int = 128
+    mixing_embed: int = 32
+    reward_scale: float = 1.0
+    obs_norm: bool = True
+    obs_norm_std_min: float = 0.05
+    discount_per_schedule_step: bool = True
+    time_limit: str = "terminal"
+    reset_pool: int = 1
+    safety: SafetyConfig = SafetyConfig()
+    scheduler: SchedulerConfig = SchedulerConfig()
+    dynamic_concurrency: bool = False
+
+    @property
+    def family(self) -> str:
+        return ALGOS[self.algo][0]
+
+    @staticmethod
+    def for_algo(algo: str, **fields) -> "OffPolicyConfig":
+        """Config with the TA switches of ``algo`` and ``fields``."""
+        if algo not in ALGOS:
+            raise ConfigError(f"algo must be one of {sorted(ALGOS)}, got {algo!r}")
+        ta = ALGOS[algo][1]
+        return OffPolicyConfig(algo=algo, **{**{k: ta for k in TA_SWITCHES}, **fields}).validate()
+
+    def validate(self) -> "OffPolicyConfig":
+        """Self after checking every field; raises ConfigError naming the first bad field."""
+        def need(ok, field, allowed):
+            if not ok:
+                raise ConfigError(f"offpolicy.{field} must be {allowed}, got {getattr(self, field)!r}")
+
+        is_int = lambda v: isinstance(v, int) and not isinstance(v, bool)
+        is_num = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        need(self.algo in ALGOS, "algo", f"one of {sorted(ALGOS)}")
+        need(isinstance(self.scenario, str) and bool(self.scenario), "scenario", "a scenario name or YAML path")
+        need(isinstance(self.env_overrides, dict), "env_overrides", "a mapping of env config overrides")
+        need("concurrency" not in self.env_overrides, "env_overrides",
+             "free of 'concurrency' (set offpolicy.dynamic_concurrency)")
+        for f in TA_SWITCHES + ("obs_norm", "discount_per_schedule_step", "dynamic_concurrency"):
+            need(isinstance(getattr(self, f), bool), f, "true or false")
+        for f in ("num_envs", "rollout_len", "num_updates", "grad_steps", "batch_size", "n_quantiles",
+                  "attention_heads", "attention_embed", "mixing_embed"):
+            need(is_int(getattr(self, f)) and getattr(self, f) >= 1, f, "an integer >= 1")
+        need(is_int(self.learning_starts) and self.learning_starts >= 0, "learning_starts", "an integer >= 0")
+        need(is_int(self.reset_pool) and 0 <= self.reset_pool <= 64, "reset_pool", "an integer in [0, 64]")
+        step_rows = self.num_envs
+        for f in ("buffer_size", "risky_buffer_size"):
+            need(is_int(getattr(self, f)) and step_rows <= getattr(self, f) <= 10_000_000, f,
+                 f"an integer in [num_envs = {step_rows}, 10000000] (one env step's transitions must fit)")
+        need(is_num(self.alpha_mix) and 0 < self.alpha_mix < 1, "alpha_mix", "in (0, 1)")
+        need(self.risky_tp is None or (is_num(self.risky_tp) and self.risky_tp > 0), "risky_tp", "null or > 0")
+        for f in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "huber_kappa", "reward_scale"):
+            need(is_num(getattr(self, f)) and getattr(self, f) > 0, f, "> 0")
+        need(is_num(self.gamma) and 0 < self.gamma <= 1, "gamma", "in (0, 1]")
+        need(is_num(self.tau) and 0 < self.tau <= 1, "tau", "in (0, 1]")
+        need(is_num(self.max_grad_norm) and self.max_grad_norm >= 0, "max_grad_norm", ">= 0 (0: no clip)")
+        need(is_num(self.explore_noise) and 0 <= self.explore_noise <= 10, "explore_noise", "in [0, 10]")
+        need(self.target_entropy is None or is_num(self.target_entropy), "target_entropy", "null or a number")
+        for f in ("hidden", "critic_hidden"):
+            v = getattr(self, f)
+            need(isinstance(v, tuple) and len(v) >= 1 and all(is_int(h) and h >= 1 for h in v), f,
+                 "a non-empty list of positive integers")
+        need(self.attention_embed % self.attention_heads == 0, "attention_embed",
+             f"a multiple of attention_heads = {self.attention_heads}")
+        need(is_num(self.obs_norm_std_min) and 0 < self.obs_norm_std_min <= 1, "obs_norm_std_min", "in (0, 1]")
+        need(self.time_limit in ("terminal", "bootstrap"), "time_limit", "'terminal' or 'bootstrap'")
+        need(isinstance(self.safety, SafetyConfig), "safety", "a SafetyConfig")
+        need(isinstance(self.scheduler, SchedulerConfig) and not self.scheduler.learned, "scheduler",
+             "the greedy rule (the learned scheduler trains with the on-policy algorithms only)")
+        return self
+
+
+@struct.dataclass
+class Sample:
+    """A batch of B joint transitions as the losses see it (inputs normalised, rewards scaled):
+    obs / next_obs (B, N, O), global_state / next_global_state (B, G), action (B, N, A),
+    reward (B, N), discount (B,) = gamma_t (1 - terminal)."""
+
+    obs: jax.Array
+    global_state: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    next_global_state: jax.Array
+    discount: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Losses:
+    """What an algorithm module provides.
+
+    actor / critic: flax modules; ``actor.apply(p, obs (..., O))`` returns the pre-squash mean
+    (deterministic actors: the action is its tanh) or (mean, log_std) (``stochastic``).
+    critic_init(key, global_state (1, G), obs (1, N, O), action (1, N, A)) -> critic params.
+    critic_loss(critic_params, params, target, sample, key) -> (loss, info) and
+    actor_loss(actor_params, params, sample, key) -> (loss, info), with ``params`` the current
+    parameters (read, not differentiated), ``target`` the target networks' ({"actor", "critic"})
+    and info a dict of scalars (at least ``q_mean``; the stochastic actors' actor_loss also
+    ``log_prob``, the mean log-probability of its fresh actions, for the temperature).
+    """
+
+    actor: Any
+    critic: Any
+    stochastic: bool
+    critic_init: Callable
+    critic_loss: Callable
+    actor_loss: Callable
+
+
+def policy_sample(actor, stochastic: bool, params, obs, key):
+    """(actions tanh(u) (..., N, A), log pi (..., N) or None) of fresh actions of the current
+    policy for the losses: tanh-Gaussian samples, reparameterised, for a stochastic actor; the
+    deterministic action (no noise) otherwise."""
+    if not stochastic:
+        return jnp.tanh(actor.apply(params, obs)), None
+    mean, log_std = actor.apply(params, obs)
+    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+    return jnp.tanh(u), squashed_log_prob(mean, log_std, u)
+
+
+def with_own_action(own: jax.Array, stored: jax.Array) -> jax.Array:
+    """(..., N, N, A): for every arm j (axis -3) the joint action with arm j's replaced by
+    ``own[..., j, :]`` and the others' kept from ``stored`` (..., N, A): the joint actions at
+    which arm j's centralised critic is evaluated in its own policy gradient (MADDPG)."""
+    n = own.shape[-2]
+    eye = jnp.eye(n, dtype=bool)[:, :, None]
+    return jnp.where(eye, own[..., None, :, :], stored[..., None, :, :])
+
+
+def own_diagonal(q: jax.Array) -> jax.Array:
+    """q (..., N_j, N, K) of the critics at ``with_own_action``'s joint actions -> (..., N, K):
+    arm j's own Q_j at its own row j."""
+    return jnp.diagonal(q, axis1=-3, axis2=-2).swapaxes(-1, -2)
+
+
+def polyak(target, online, tau: float):
+    """(1 - tau) target + tau online, leaf by leaf."""
+    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
+@struct.dataclass
+class OffPolicyState:
+    """Everything an off-policy run carries between updates (one seed; vmapped for several):
+    params {"actor", "critic", ["log_alpha"], ["obs_norm"]}, target {"actor", "critic"},
+    opt_state per trained part, replay (a ``Replay``, or (normal, risky) with the dual pool),
+    env_state, key, update, env_steps (per seed), grad_steps (gradient steps taken)."""
+
+    params: dict
+    target: dict
+    opt_state: dict
+    replay: Any
+    env_state: Any
+    key: jax.Array
+    update: jax.Array
+    env_steps: jax.Array
+    grad_steps: jax.Array
+
+
+def make_env_for(cfg: OffPolicyConfig):
+    """The environment of ``cfg`` with its topology switches applied."""
+    from tamarl_jax.envs import make_env
+
+    ov = dict(cfg.env_overrides)
+    ov["topology"] = {**(ov.get("topology") or {}), "aware": cfg.topology_state, "reward": cfg.topology_reward}
+    ov["obs_time_left"] = cfg.time_limit == "terminal"
+    ov["concurrency"] = cfg.dynamic_concurrency
+    return make_env(cfg.scenario, **ov)
+
+
+def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
+    adam = optax.adam(lr)
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm > 0 else adam
+
+
+def losses_for(cfg: OffPolicyConfig, action_size: int) -> Losses:
+    """The ``Losses`` of ``cfg.algo``'s family (imported on demand: one module per algorithm)."""
+    import importlib
+
+    return importlib.import_module(f"tamarl_jax.algos.{cfg.family}").make(cfg, action_size)
+
+
+def make_train(config: OffPolicyConfig, env=None):
+    """Build the training functions of ``config`` (``env`` defaults to ``make_env_for(config)``):
+    a ``mappo.Trainer`` (init, train_chunk, train, act, collect; no GAE)."""
+    from tamarl_jax.algos.mappo import Trainer
+
+    cfg = config.validate()
+    env = make_env_for(cfg) if env is None else env
+    n, a_size = env.n_arms, env.action_size
+    envs = EnvBatch(env, cfg.num_envs, cfg.reset_pool, cfg.safety)
+    topo_cfg, control_steps = envs.topo_cfg, envs.control_steps
+    layer = envs.layer
+    L = losses_for(cfg, a_size)
+    tx_actor = _optimizer(cfg.actor_lr, cfg.max_grad_norm)
+    tx_critic = _optimizer(cfg.critic_lr, cfg.max_grad_norm)
+    tx_alpha = optax.adam(cfg.alpha_lr)
+    target_entropy = -float(a_size) if cfg.target_entropy is None else float(cfg.target_entropy)
+
+    def norm(params, obs, gs=None):
+        """The networks' inputs: ``obs`` (and ``gs``) normalised by ``params["obs_norm"]``."""
+        st = params.get(STATS_KEY)
+        if st is None:
+            return obs, gs
+        return st["obs"].normalize(obs), (None if gs is None else st["global_state"].normalize(gs))
+
+    def explore(params, obs, key, deterministic):
+        """Actions (..., N, A) of the current policy on raw observations: tanh of the mean where
+        ``deterministic``, else the exploration policy (tanh-Gaussian sample, or the deterministic
+        action with Gaussian noise of ``explore_noise`` before the tanh)."""
+        o = norm(params, obs)[0]
+        out = L.actor.apply(params["actor"], o)
+        mean, log_std = out if L.stochastic else (out, jnp.log(jnp.maximum(cfg.explore_noise, 1e-12)))
+        if key is None or deterministic is True:
+            return jnp.tanh(mean)
+        noise = jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        if not L.stochastic and cfg.explore_noise == 0:
+            noise = jnp.zeros_like(mean)
+        return jnp.where(deterministic, jnp.tanh(mean), jnp.tanh(mean + noise))
+
+    def example_row(es):
+        one = lambda x: x[0]
+        return {"obs": one(es.obs), "global_state": one(es.info["global_state"]),
+                "action": jnp.zeros((n, a_size), jnp.float32), "reward": jnp.zeros((n,), jnp.float32),
+                "next_obs": one(es.obs), "next_global_state": one(es.info["global_state"]),
+                "discount": jnp.zeros((), jnp.float32), "status": jnp.zeros((), jnp.int32)}
+
+    def init(key: jax.Array) -> OffPolicyState:
+        k_a, k_c, k_env, key = jax.random.split(key, 4)
+        es = envs.reset(k_env)
+        obs1 = jnp.zeros((1, n, env.observation_size), jnp.float32)
+        gs1 = jnp.zeros((1, env.global_state_size), jnp.float32)
+        params = {"actor": L.actor.init(k_a, obs1[:, 0]),
+                  "critic": L.critic_init(k_c, gs1, obs1, jnp.zeros((1, n, a_size), jnp.float32))}
+        opt = {"actor": tx_actor.init(params["actor"]), "critic": tx_critic.init(params["critic"])}
+        if L.stochastic:
+            params["log_alpha"] = jnp.log(jnp.float32(cfg.init_alpha))
+            opt["log_alpha"] = tx_alpha.init(params["log_alpha"])
+        target = {"actor": params["actor"], "critic": params["critic"]}
+        if cfg.obs_norm:
+            params[STATS_KEY] = {
+                "obs": RunningMoments.init(env.observation_size, cfg.obs_norm_std_min).update(es.obs),
+                "global_state": RunningMoments.init(env.global_state_size, cfg.obs_norm_std_min).update(
+                    es.info["global_state"])}
+        row = example_row(es)
+        replay = Replay.init(row, cfg.buffer_size)
+        if cfg.dual_pool:
+            replay = (replay, Replay.init(row, cfg.risky_buffer_size))
+        z = jnp.zeros((), jnp.int32)
+        return OffPolicyState(params=params, target=target, opt_state=opt, replay=replay, env_state=es, key=key,
+                              update=z, env_steps=z, grad_steps=z)
+
+    def step_discount(status):
+        gamma = dynamic_discount(status, topo_cfg) if cfg.dynamic_discount else jnp.full(jnp.shape(status), cfg.gamma,
+                                                                                          jnp.float32)
+        return gamma ** (1.0 / control_steps) if cfg.discount_per_schedule_step else gamma
+
+    def risky(status, next_status, tp):
+        r = (status >= WARNING) | (next_status >= WARNING)
+        return r | (tp >= cfg.risky_tp) if cfg.risky_tp is not None else r
+
+    def rollout_step(carry, _):
+        params, replay, s, key, pool, pool_index, steps = carry
+        key, k_act, k_rand = jax.random.split(key, 3)
+        act = explore(params, s.obs, k_act, False)
+        uniform = jax.random.uniform(k_rand, act.shape, minval=-1.0, maxval=1.0)
+        act = jnp.where(steps < cfg.learning_starts, uniform, act)
+        sinfo = None
+        if layer is not None:
+            act, sinfo = layer(act, s.pipeline_state)
+        gs = s.info["global_state"]
+        status, tp = s.pipeline_state.topo.status, s.pipeline_state.topo.tp
+        s2, (final_gs, final_obs, next_status), pool_index = envs.step(s, act, pool, pool_index)
+        reward = s2.info["arm_rewards"]
+        bad = ~jnp.all(jnp.isfinite(reward), axis=-1) | ~jnp.all(jnp.isfinite(final_obs), axis=(-2, -1))
+        reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
+        terminal = s2.done > 0
+        if cfg.time_limit == "bootstrap":
+            terminal = terminal & ~(s2.info["truncated"] > 0)
+        disc = step_discount(status) * (1.0 - terminal.astype(jnp.float32))
+        rows = {"obs": s.obs, "global_state": gs, "action": act, "reward": cfg.reward_scale * reward,
+                "next_obs": final_obs, "next_global_state": final_gs, "discount": disc,
+                "status": status.astype(jnp.int32)}
+        # a transition whose next state is not finite is not stored (counted in nonfinite_steps)
+        keep = ~bad
+        is_risky = risky(status, next_status, tp)
+        if cfg.dual_pool:
+            normal, rsk = replay
+            replay = (normal.add(rows, keep & ~is_risky), rsk.add(rows, keep & is_risky))
+        else:
+            replay = replay.add(rows, keep)
+        ep = step_record(s2, reward, bad, sinfo)
+        ep["risky_transitions"] = jnp.sum(is_risky.astype(jnp.float32))
+        return (params, replay, s2, key, pool, pool_index, steps + cfg.num_envs), (ep, gs, s.obs)
+
+    def collect(ts: OffPolicyState):
+        """One rollout of ``rollout_len`` steps inserted into the replay: (replay, step records,
+        env state, key, pool index, the rollout's global states and observations)."""
+        key, k_pool = jax.random.split(ts.key)
+        pool, pool_index = envs.pool(k_pool)
+        carry0 = (ts.params, ts.replay, ts.env_state, key, pool, pool_index, ts.env_steps)
+        (_, replay, es, key, _, pool_index, _), (ep, gs, obs) = jax.lax.scan(rollout_step, carry0, None,
+                                                                             cfg.rollout_len)
+        return replay, ep, es, key, pool_index, gs, obs
+
+    def draw(params, replay, key):
+        """(Sample of batch_size, number of rows from the risky pool)."""
+        if cfg.dual_pool:
+            rows, n_risky = sample_mixed(replay[0], replay[1], key, cfg.batch_size, cfg.alpha_mix)
+        else:
+            rows, n_risky = replay.sample(key, cfg.batch_size), jnp.zeros((), jnp.int32)
+        obs, gs = norm(params, rows["obs"], rows["global_state"])
+        nobs, ngs = norm(params, rows["next_obs"], rows["next_global_state"])
+        return Sample(obs=obs, global_state=gs, action=rows["action"], reward=rows["reward"], next_obs=nobs,
+                      next_global_state=ngs, discount=rows["discount"]), n_risky
+
+    def grad_step(carry, key):
+        params, target, opt, replay = carry
+        k_s, k_c, k_a = jax.random.split(key, 3)
+        sample, n_risky = draw(params, replay, k_s)
+        (c_loss, c_info), g = jax.value_and_grad(L.critic_loss, has_aux=True)(params["critic"], params, target,
+                                                                             sample, k_c)
+        upd, opt_c = tx_critic.update(g, opt["critic"], params["critic"])
+        params = {**params, "critic": optax.apply_updates(params["critic"], upd)}
+        (a_loss, a_info), g = jax.value_and_grad(L.actor_loss, has_aux=True)(params["actor"], params, sample, k_a)
+        upd, opt_a = tx_actor.update(g, opt["actor"], params["actor"])
+        params = {**params, "actor": optax.apply_updates(params["actor"], upd)}
+        opt = {**opt, "critic": opt_c, "actor": opt_a}
+        info = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": c_info["q_mean"],
+                "risky_share": n_risky / cfg.batch_size}
+        if L.stochastic:
+            logp = jax.lax.stop_gradient(a_info["log_prob"])
+            alpha_loss = lambda la: -la * (logp + target_entropy)
+            g = jax.grad(alpha_loss)(params["log_alpha"])
+            upd, opt_t = tx_alpha.update(g, opt["log_alpha"], params["log_alpha"])
+            params = {**params, "log_alpha": optax.apply_updates(params["log_alpha"], upd)}
+            opt = {**opt, "log_alpha": opt_t}
+            info.update(alpha=jnp.exp(params["log_alpha"]), policy_entropy=-logp)
+        target = {"actor": polyak(target["actor"], params["actor"], cfg.tau),
+                  "critic": polyak(target["critic"], params["critic"], cfg.tau)}
+        return (params, target, opt, replay), info
+
+    def learn(params, target, opt, replay, key, ready):
+        """``grad_steps`` gradient steps where ``ready`` (learning has started), else no change
+        (metrics NaN)."""
+        def run(_):
+            (p, t, o, _), info = jax.lax.scan(grad_step, (params, target, opt, replay),
+                                              jax.random.split(key, cfg.grad_steps))
+            return p, t, o, jax.tree.map(jnp.mean, info)
+
+        def skip(_):
+            info = jax.eval_shape(run, None)[3]
+            return params, target, opt, jax.tree.map(lambda x: jnp.full(x.shape, jnp.nan, x.dtype), info)
+
+        return jax.lax.cond(ready, run, skip, None)
+
+    def update(ts: OffPolicyState, _):
+        replay, ep, es, key, pool_index, gs, obs = collect(ts)
+        steps = ts.env_steps + cfg.rollout_len * cfg.num_envs
+        key, k = jax.random.split(key)
+        ready = steps >= cfg.learning_starts
+        params, target, opt, info = learn(ts.params, ts.target, ts.opt_state, replay, k, ready)
+        if cfg.obs_norm:
+            st = params[STATS_KEY]
+            params = {**params, STATS_KEY: {"obs": st["obs"].update(obs), "global_state": st["global_state"].update(gs)}}
+        risky_steps = jnp.sum(ep.pop("risky_transitions"))
+        metrics = reduce_records(ep, cfg.reset_pool, pool_index)
+        pools = replay if cfg.dual_pool else (replay, None)
+        grad = ts.grad_steps + jnp.where(ready, cfg.grad_steps, 0)
+        metrics.update(info, env_steps=steps, update=ts.update + 1, grad_steps=grad,
+                       replay_size=pools[0].size,
+                       risky_size=pools[1].size if cfg.dual_pool else jnp.zeros((), jnp.int32),
+                       risky_transitions=risky_steps)
+        ts = ts.replace(params=params, target=target, opt_state=opt, replay=replay, env_state=es, key=key,
+                        update=ts.update + 1, env_steps=steps, grad_steps=grad)
+        return ts, metrics
+
+    def train_chunk(ts: OffPolicyState, n_updates: int):
+        return jax.lax.scan(update, ts, None, n_updates)
+
+    def train(key: jax.Array):
+        return train_chunk(init(key), cfg.num_updates)
+
+    def act(params, obs, key=None, deterministic=True):
+        """tanh of the actor's mean, or with ``key`` where ``deterministic`` is False (a Python
+        or traced bool) the exploration policy's action."""
+        return explore(params, obs, key, deterministic)
+
+    return Trainer(config=cfg, env=env, init=init, train_chunk=train_chunk, train=train, act=act, collect=collect,
+                   advantages=None)
