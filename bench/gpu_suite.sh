@@ -8,6 +8,8 @@
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
 #   bench/gpu_suite.sh safety  the env step with the safety layer off and active (tp, pairs, backup only), and the layer on the
 #                              wrap scenario and the blind controller (bench/safety.py; time limits sum to ~8 min)
+#   bench/gpu_suite.sh offpolicy  training throughput of the off-policy algorithms against MAPPO in the same process
+#                              (simple, 4 seeds x 256 envs x 4 steps, 8 gradient steps per update; bench/train.py)
 #   bench/gpu_suite.sh devices training throughput with the env batch split over 1, 2, 4 and 8 GPUs of one host
 #                              (bench/train.py --devices; counts above the GPUs present are skipped and said so)
 #   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
@@ -56,6 +58,10 @@ short)
   run phys 90 physics.py --scenarios complex,simple --batch-sizes 4096 --no-peer
   run env 90 env.py --scenarios complex,simple --batch-sizes 4096
   run train 60 train.py --scenarios simple --algos ta_mappo --seeds 4 --num-envs 256 --updates 2
+  ;;
+offpolicy)
+  run train_offpolicy 560 train.py --scenarios simple --algos mappo,maddpg,masac,qddpg,maac,facmac,ta_masac --seeds 4 \
+    --num-envs 256 --rollout-len 4 --updates 8 --grad-steps 8
   ;;
 devices)
   run train_devices 540 train.py --scenarios simple --algos ta_mappo --seeds 1 --num-envs 1024 --updates 2 --devices 1,2,4,8
@@ -135,5 +141,5 @@ scheduler)
   VARIANTS=${VARIANTS:-"base;scheduler.mode=learned"}
   sweep scheduler simple_gpu 50
   ;;
-*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|devices|sweep|scheduler" >&2; exit 2 ;;
+*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|offpolicy|devices|sweep|scheduler" >&2; exit 2 ;;
 esac

@@ -1,9 +1,10 @@
 """Learning at equal env steps for variants of one training config (a hyperparameter sweep).
 
-Each variant is the config with some fields replaced (``mappo`` fields by name, ``run``,
-``scheduler`` and ``safety`` fields as ``run.<name>``, ``scheduler.<name>``, ``safety.<name>``;
-values parsed as YAML), trained for ``--steps`` env steps per seed with the
-same seeds, and evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints
+Each variant is the config with some fields replaced (the algorithm's fields by name: ``mappo``
+or ``offpolicy``; ``run``, ``scheduler`` and ``safety`` fields as ``run.<name>``,
+``scheduler.<name>``, ``safety.<name>``; values parsed as YAML; ``algo=<name>`` first switches
+the algorithm, its section of the config file then applying), trained for ``--steps`` env steps
+per seed with the same seeds, and evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints
 the deterministic and stochastic evaluation completion and entanglement of every variant at
 every evaluation, with the throughput, and writes them as JSON (``--out``) and CSV
 (``--csv``). The first variant is the reference: the table gives each variant's final
@@ -13,6 +14,8 @@ which settings learn fastest per env step at the CPU's shape.
 
     python bench/sweep.py --config simple --steps 400000 --eval-every 50 \\
         --variants "base;init_log_std=-1;lr=1e-3;epochs=8;ent_coef=0.01" --out sweep.json
+    python bench/sweep.py --config simple --steps 51200 --eval-every 0 \\
+        --variants "algo=ta_mappo;algo=maddpg;algo=masac;algo=ta_masac" --out algos.json
 """
 
 from __future__ import annotations
@@ -59,11 +62,15 @@ def _number(text: str):
     return value
 
 
-def parse_variant(text: str, mcfg, rcfg):
-    """(name, MAPPOConfig, RunConfig) of one ``field=value,...`` variant ("base": unchanged)."""
+def parse_variant(text: str, mcfg, rcfg, config: str | None = None):
+    """(name, algorithm config, RunConfig) of one ``field=value,...`` variant ("base": unchanged);
+    an ``algo=<name>`` part reloads ``config`` with that algorithm first."""
     m, r = {}, {}
     nested = {"scheduler": {}, "safety": {}}
-    for part in [p.strip() for p in split_top(text) if p.strip() and p.strip() != "base"]:
+    parts = [p.strip() for p in split_top(text) if p.strip() and p.strip() != "base"]
+    for part in [p for p in parts if p.startswith("algo=")]:
+        mcfg, _ = load_config(config or "simple", algo=part.split("=", 1)[1])
+    for part in [p for p in parts if not p.startswith("algo=")]:
         if "=" not in part:
             raise SystemExit(f"--variants: {part!r} is not field=value")
         field, value = part.split("=", 1)
@@ -103,7 +110,7 @@ def main(argv=None) -> None:
     ap.add_argument("--config", default="simple", help="training YAML path or shipped config name")
     ap.add_argument("--variants", default="base", help="';'-separated variants, each 'field=value,...' or 'base'")
     ap.add_argument("--steps", type=int, default=400_000, help="env steps per seed of every variant")
-    ap.add_argument("--eval-every", type=int, default=50, help="updates between evaluations")
+    ap.add_argument("--eval-every", type=int, default=50, help="updates between evaluations (0: the final one only)")
     ap.add_argument("--seeds", type=int, default=0, help="seeds trained together (0: the config's)")
     ap.add_argument("--out", help="write results JSON here")
     ap.add_argument("--csv", help="write one row per variant and evaluation here")
@@ -113,7 +120,7 @@ def main(argv=None) -> None:
     print(f"hardware: {hw}")
     rows, runs = [], []
     for text in [v for v in args.variants.split(";") if v.strip()]:
-        name, mcfg, rcfg = parse_variant(text, mcfg0, rcfg0)
+        name, mcfg, rcfg = parse_variant(text, mcfg0, rcfg0, args.config)
         per_update = mcfg.num_envs * mcfg.rollout_len
         updates = -(-args.steps // per_update)
         mcfg = dataclasses.replace(mcfg, num_updates=updates)

@@ -118,8 +118,56 @@ def test_polyak_update_and_own_action_rows():
     stored = jnp.array([[[-1.0], [-2.0], [-3.0]]])
     joint = OP.with_own_action(own, stored)[0, ..., 0]
     np.testing.assert_array_equal(joint, [[1, -2, -3], [-1, 2, -3], [-1, -2, 3]])
-    q = jnp.arange(9.0).reshape(1, 3, 3, 1)  # q[b, j, i]: critic j's row, arm i's output
-    np.testing.assert_array_equal(OP.own_diagonal(q)[0, :, 0], [0, 4, 8])
+
+
+@pytest.mark.parametrize("make", [lambda per_arm: critics.CentralQ((8,), 2, per_arm=per_arm),
+                                  lambda per_arm: critics.AttentionQ(8, 2, (8,), per_arm=per_arm)])
+def test_per_arm_critic_is_each_arms_critic_at_its_own_joint_action(make):
+    """The ``per_arm`` form (one joint action per arm, as the policy gradients use it) gives arm
+    j's value at row j's joint action: the plain critic evaluated at that joint action, arm j's
+    output, for every j in turn."""
+    n, b = 3, 5
+    k = jax.random.split(jax.random.PRNGKey(0), 4)
+    gs, obs = jax.random.normal(k[0], (b, 4)), jax.random.normal(k[1], (b, n, 6))
+    joint = OP.with_own_action(jax.random.normal(k[2], (b, n, 2)), jax.random.normal(k[3], (b, n, 2)))
+    plain, per_arm = make(False), make(True)
+    p = plain.init(jax.random.PRNGKey(1), gs, obs, joint[:, 0])
+    got = np.asarray(per_arm.apply(p, gs, obs, joint))
+    want = np.stack([np.asarray(plain.apply(p, gs, obs, joint[:, j]))[:, j] for j in range(n)], 1)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("algo", ["maddpg", "masac"])
+def test_critic_loss_bootstraps_the_target_networks_with_the_stored_discount(algo):
+    """The critic loss on a constructed batch equals its TD error recomputed from the networks:
+    target critic and (MADDPG) target actor at s', times the stored discount per transition (a
+    terminal transition, d = 0, regresses on its reward alone); the online networks' parameters
+    differ from the targets', so swapping them would show."""
+    cfg = OP.OffPolicyConfig.for_algo(algo, hidden=(8,), critic_hidden=(8,))
+    L = OP.losses_for(cfg, 2)
+    b, n, o, g = 6, 3, 5, 4
+    k = jax.random.split(jax.random.PRNGKey(0), 8)
+    smp = OP.Sample(obs=jax.random.normal(k[0], (b, n, o)), global_state=jax.random.normal(k[1], (b, g)),
+                    action=jnp.tanh(jax.random.normal(k[2], (b, n, 2))), reward=jax.random.normal(k[3], (b, n)),
+                    next_obs=jax.random.normal(k[4], (b, n, o)), next_global_state=jax.random.normal(k[5], (b, g)),
+                    discount=jnp.array([0.99, 0.5, 0.0, 0.9, 0.0, 0.3]))
+    init = lambda s: {"actor": L.actor.init(jax.random.PRNGKey(s), smp.obs[:, 0]),
+                      "critic": L.critic_init(jax.random.PRNGKey(s + 1), smp.global_state, smp.obs, smp.action)}
+    params, target = {**init(10), "log_alpha": jnp.log(0.2)}, init(20)
+    key = jax.random.PRNGKey(3)
+    loss, _ = L.critic_loss(params["critic"], params, target, smp, key)
+    q = lambda p, s, ob, a: np.asarray(L.critic.apply(p, s, ob, a)[..., 0])
+    if algo == "maddpg":
+        a2 = np.tanh(np.asarray(L.actor.apply(target["actor"], smp.next_obs)))
+        y = np.asarray(smp.reward) + np.asarray(smp.discount)[:, None] * q(target["critic"], smp.next_global_state,
+                                                                           smp.next_obs, a2)
+        want = np.mean((q(params["critic"], smp.global_state, smp.obs, smp.action) - y) ** 2)
+    else:
+        a2, logp2 = OP.policy_sample(L.actor, True, params["actor"], smp.next_obs, key)  # SAC: the online actor
+        q2 = q(target["critic"], smp.next_global_state, smp.next_obs, a2).min(0)
+        y = np.asarray(smp.reward) + np.asarray(smp.discount)[:, None] * (q2 - 0.2 * np.asarray(logp2))
+        want = np.sum(np.mean((q(params["critic"], smp.global_state, smp.obs, smp.action) - y[None]) ** 2, axis=(1, 2)))
+    np.testing.assert_allclose(float(loss), want, rtol=1e-5)
 
 
 def test_transitions_store_the_dynamic_discount_and_cut_it_at_terminal_steps():

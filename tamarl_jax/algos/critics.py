@@ -75,11 +75,18 @@ def broadcast_inputs(global_state, obs, actions):
             jnp.broadcast_to(obs, lead + obs.shape[-2:]), jnp.broadcast_to(actions, lead + actions.shape[-2:]))
 
 
-def per_agent_inputs(global_state, obs, actions):
+def per_agent_inputs(global_state, obs, actions, per_arm: bool = False):
     """[s, o_j, a_1 .. a_N] for every arm j: (..., N, G + O + N A) from global state (..., G),
-    observations (..., N, O) and the joint action (..., N, A) (leading axes broadcast)."""
-    global_state, obs, actions = broadcast_inputs(global_state, obs, actions)
+    observations (..., N, O) and the joint action (..., N, A) (leading axes broadcast), or with
+    ``per_arm`` one joint action per arm j, actions (..., N_j, N, A)."""
     n = obs.shape[-2]
+    if per_arm:
+        flat = actions.reshape(actions.shape[:-2] + (-1,))  # (..., N_j, N A)
+        lead = jnp.broadcast_shapes(global_state.shape[:-1], obs.shape[:-2], flat.shape[:-2])
+        gs = jnp.broadcast_to(global_state[..., None, :], lead + (n, global_state.shape[-1]))
+        return jnp.concatenate([gs, jnp.broadcast_to(obs, lead + obs.shape[-2:]),
+                                jnp.broadcast_to(flat, lead + flat.shape[-2:])], axis=-1)
+    global_state, obs, actions = broadcast_inputs(global_state, obs, actions)
     flat = actions.reshape(actions.shape[:-2] + (-1,))
     rep = lambda x: jnp.broadcast_to(x[..., None, :], x.shape[:-1] + (n, x.shape[-1]))
     return jnp.concatenate([rep(global_state), obs, rep(flat)], axis=-1)
@@ -88,14 +95,17 @@ def per_agent_inputs(global_state, obs, actions):
 class CentralQ(nn.Module):
     """The agent-specific centralised critic Q_j(s, o_j, a_1..a_N) of every arm j: (global state
     (..., G), observations (..., N, O), joint action (..., N, A)) -> (..., N, outputs), with
-    ``outputs`` 1 (a Q value) or the number of quantiles."""
+    ``outputs`` 1 (a Q value) or the number of quantiles. ``per_arm``: the same network (same
+    parameters) evaluated at one joint action per arm, actions (..., N_j, N, A) (row j is the
+    joint action arm j's critic sees: ``off_policy.with_own_action``)."""
 
     hidden: Sequence[int] = (256, 256)
     outputs: int = 1
+    per_arm: bool = False
 
     @nn.compact
     def __call__(self, global_state, obs, actions):
-        return MLP(self.hidden, self.outputs)(per_agent_inputs(global_state, obs, actions))
+        return MLP(self.hidden, self.outputs)(per_agent_inputs(global_state, obs, actions, self.per_arm))
 
 
 class AttentionQ(nn.Module):
@@ -109,6 +119,23 @@ class AttentionQ(nn.Module):
     embed: int = 128
     heads: int = 4
     hidden: Sequence[int] = (128,)
+    per_arm: bool = False
+
+    @nn.compact
+    def __call__(self, global_state, obs, actions):
+        core = _Attention(self.embed, self.heads, tuple(self.hidden), name="core")
+        if self.per_arm:  # one joint action per arm (..., N_i, N, A): every arm's Q at each, the own row kept
+            q = core(global_state[..., None, :], obs[..., None, :, :], actions)  # (..., N_i, N, 1)
+            return jnp.diagonal(q, axis1=-3, axis2=-2).swapaxes(-1, -2)
+        return core(global_state, obs, actions)
+
+
+class _Attention(nn.Module):
+    """The computation of ``AttentionQ`` at one joint action."""
+
+    embed: int
+    heads: int
+    hidden: Sequence[int]
 
     @nn.compact
     def __call__(self, global_state, obs, actions):

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from tamarl_jax.algos import critics
-from tamarl_jax.algos.off_policy import Losses, own_diagonal, policy_sample, with_own_action
+from tamarl_jax.algos.off_policy import Losses, policy_sample, with_own_action
 
 
 def td_target(reward, discount, next_q):
@@ -26,6 +26,7 @@ def make(cfg, action_size: int) -> Losses:
     """MADDPG's networks and losses."""
     actor = critics.DeterministicActor(action_size, cfg.hidden)
     critic = critics.CentralQ(cfg.critic_hidden)
+    critic_own = critics.CentralQ(cfg.critic_hidden, per_arm=True)  # the same parameters, one joint action per arm
 
     def q(p, s, obs, a):
         return critic.apply(p, s, obs, a)[..., 0]
@@ -39,7 +40,7 @@ def make(cfg, action_size: int) -> Losses:
     def actor_loss(ap, params, b, key):
         a_new, _ = policy_sample(actor, False, ap, b.obs, None)
         joint = with_own_action(a_new, b.action)  # (B, N_j, N, A)
-        qv = own_diagonal(critic.apply(params["critic"], b.global_state[:, None], b.obs[:, None], joint))[..., 0]
+        qv = critic_own.apply(params["critic"], b.global_state, b.obs, joint)[..., 0]
         return -jnp.mean(qv), {"q_mean": jnp.mean(qv)}
 
     return Losses(actor=actor, critic=critic, stochastic=False, critic_init=critic.init, critic_loss=critic_loss,

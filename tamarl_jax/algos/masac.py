@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from tamarl_jax.algos import critics
-from tamarl_jax.algos.off_policy import Losses, own_diagonal, policy_sample, with_own_action
+from tamarl_jax.algos.off_policy import Losses, policy_sample, with_own_action
 
 
 def soft_target(reward, discount, next_q_twins, next_log_prob, alpha):
@@ -32,6 +32,7 @@ def make(cfg, action_size: int, critic_cls=None, **critic_kwargs) -> Losses:
     if critic_cls is None:
         critic_cls, critic_kwargs = critics.CentralQ, {"hidden": cfg.critic_hidden}
     critic = critics.ensemble(critic_cls, 2, **critic_kwargs)
+    critic_own = critics.ensemble(critic_cls, 2, per_arm=True, **critic_kwargs)  # same parameters
 
     def q(p, s, obs, a):
         return critic.apply(p, s, obs, a)[..., 0]  # (2, ..., N)
@@ -48,8 +49,7 @@ def make(cfg, action_size: int, critic_cls=None, **critic_kwargs) -> Losses:
         alpha = jax.lax.stop_gradient(jnp.exp(params["log_alpha"]))
         a_new, logp = policy_sample(actor, True, ap, b.obs, key)
         joint = with_own_action(a_new, b.action)
-        qt = critic.apply(params["critic"], b.global_state[:, None], b.obs[:, None], joint)  # (2, B, N, N, 1)
-        qv = jnp.min(jax.vmap(own_diagonal)(qt)[..., 0], axis=0)  # (B, N)
+        qv = jnp.min(critic_own.apply(params["critic"], b.global_state, b.obs, joint)[..., 0], axis=0)  # (B, N)
         return jnp.mean(alpha * logp - qv), {"q_mean": jnp.mean(qv), "log_prob": jnp.mean(logp)}
 
     return Losses(actor=actor, critic=critic, stochastic=True, critic_init=critic.init, critic_loss=critic_loss,

@@ -249,16 +249,11 @@ def policy_sample(actor, stochastic: bool, params, obs, key):
 def with_own_action(own: jax.Array, stored: jax.Array) -> jax.Array:
     """(..., N, N, A): for every arm j (axis -3) the joint action with arm j's replaced by
     ``own[..., j, :]`` and the others' kept from ``stored`` (..., N, A): the joint actions at
-    which arm j's centralised critic is evaluated in its own policy gradient (MADDPG)."""
+    which arm j's centralised critic is evaluated in its own policy gradient (MADDPG; the
+    critics' ``per_arm`` form evaluates arm j's critic at row j only)."""
     n = own.shape[-2]
     eye = jnp.eye(n, dtype=bool)[:, :, None]
     return jnp.where(eye, own[..., None, :, :], stored[..., None, :, :])
-
-
-def own_diagonal(q: jax.Array) -> jax.Array:
-    """q (..., N_j, N, K) of the critics at ``with_own_action``'s joint actions -> (..., N, K):
-    arm j's own Q_j at its own row j."""
-    return jnp.diagonal(q, axis1=-3, axis2=-2).swapaxes(-1, -2)
 
 
 def polyak(target, online, tau: float):
@@ -441,8 +436,8 @@ def make_train(config: OffPolicyConfig, env=None):
         return Sample(obs=obs, global_state=gs, action=rows["action"], reward=rows["reward"], next_obs=nobs,
                       next_global_state=ngs, discount=rows["discount"]), n_risky
 
-    def grad_step(carry, key):
-        params, target, opt, replay = carry
+    def grad_step(replay, carry, key):
+        params, target, opt = carry
         k_s, k_c, k_a = jax.random.split(key, 3)
         sample, n_risky = draw(params, replay, k_s)
         (c_loss, c_info), g = jax.value_and_grad(L.critic_loss, has_aux=True)(params["critic"], params, target,
@@ -465,14 +460,15 @@ def make_train(config: OffPolicyConfig, env=None):
             info.update(alpha=jnp.exp(params["log_alpha"]), policy_entropy=-logp)
         target = {"actor": polyak(target["actor"], params["actor"], cfg.tau),
                   "critic": polyak(target["critic"], params["critic"], cfg.tau)}
-        return (params, target, opt, replay), info
+        return (params, target, opt), info
 
     def learn(params, target, opt, replay, key, ready):
         """``grad_steps`` gradient steps where ``ready`` (learning has started), else no change
         (metrics NaN)."""
         def run(_):
-            (p, t, o, _), info = jax.lax.scan(grad_step, (params, target, opt, replay),
-                                              jax.random.split(key, cfg.grad_steps))
+            # the buffer is a constant of the scan (not carried, so never copied per step)
+            (p, t, o), info = jax.lax.scan(lambda c, k: grad_step(replay, c, k), (params, target, opt),
+                                           jax.random.split(key, cfg.grad_steps))
             return p, t, o, jax.tree.map(jnp.mean, info)
 
         def skip(_):

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from tamarl_jax.algos import critics
-from tamarl_jax.algos.off_policy import Losses, own_diagonal, policy_sample, with_own_action
+from tamarl_jax.algos.off_policy import Losses, policy_sample, with_own_action
 
 
 def quantile_huber_loss(pred: jax.Array, target: jax.Array, kappa: float) -> jax.Array:
@@ -32,6 +32,7 @@ def quantile_huber_loss(pred: jax.Array, target: jax.Array, kappa: float) -> jax
 def make(cfg, action_size: int) -> Losses:
     actor = critics.DeterministicActor(action_size, cfg.hidden)
     critic = critics.CentralQ(cfg.critic_hidden, cfg.n_quantiles)
+    critic_own = critics.CentralQ(cfg.critic_hidden, cfg.n_quantiles, per_arm=True)
 
     def critic_loss(cp, params, target, b, key):
         a2, _ = policy_sample(actor, False, target["actor"], b.next_obs, None)
@@ -43,7 +44,7 @@ def make(cfg, action_size: int) -> Losses:
     def actor_loss(ap, params, b, key):
         a_new, _ = policy_sample(actor, False, ap, b.obs, None)
         joint = with_own_action(a_new, b.action)
-        z = own_diagonal(critic.apply(params["critic"], b.global_state[:, None], b.obs[:, None], joint))  # (B, N, K)
+        z = critic_own.apply(params["critic"], b.global_state, b.obs, joint)  # (B, N, K)
         qv = jnp.mean(z, axis=-1)
         return -jnp.mean(qv), {"q_mean": jnp.mean(qv)}
 

@@ -20,6 +20,19 @@ mappo:
   clip_eps: 0.10
   ent_coef: 0.0
   hidden: [128, 128]
+# the off-policy algorithms (--algo maddpg|masac|qddpg|maac|facmac and their ta_ variants):
+# 16 envs x 4 steps per update, 4 gradient steps of 128 joint transitions each (Table 3's batch
+# and learning rates), a 50,000-transition replay (10,000 in the risky pool of the TA variants)
+offpolicy:
+  num_envs: 16
+  rollout_len: 4
+  grad_steps: 4
+  batch_size: 128
+  buffer_size: 50000
+  risky_buffer_size: 10000
+  learning_starts: 1024
+  actor_lr: 1.0e-4
+  critic_lr: 1.0e-4
 # the safety layer is off; its monitor pass is skipped in this CPU-sized job's evaluations (it
 # would add the lookahead's cost to each, docs/safety.md): set eval_monitor true to report the
 # intervention rate, or train with it (--safety active)
