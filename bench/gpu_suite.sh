@@ -60,7 +60,7 @@ short)
   run train 60 train.py --scenarios simple --algos ta_mappo --seeds 4 --num-envs 256 --updates 2
   ;;
 offpolicy)
-  run train_offpolicy 560 train.py --scenarios simple --algos mappo,maddpg,masac,qddpg,maac,facmac,ta_masac --seeds 4 \
+  run train_offpolicy 500 train.py --scenarios simple --algos mappo,maddpg,masac,qddpg,maac,facmac,ta_masac --seeds 4 \
     --num-envs 256 --rollout-len 4 --updates 8 --grad-steps 8
   ;;
 devices)
