@@ -31,8 +31,9 @@ def cpu_thread_pool_workaround(algo: str, environ=os.environ) -> bool:
     """For the off-policy algorithms, add ``--xla_cpu_multi_thread_eigen=false`` to XLA_FLAGS
     (unless the caller set that flag): on this project's 2-core CPU, MASAC's training program on
     the simple scenario wedged XLA:CPU's multi-threaded Eigen pool (every worker idle, the result
-    never ready) twice in two runs, and ran to the end with the flag (docs/off_policy.md). It
-    must be set before JAX compiles anything; the flag has no effect on a GPU's programs.
+    never ready) twice in two runs, and ran to the end with the flag; MAAC's wedged once with it
+    too, so the flag lowers the risk without removing it (docs/off_policy.md). It must be set
+    before JAX compiles anything; the flag has no effect on a GPU's programs.
     Returns whether it was added."""
     from tamarl_jax.algos.off_policy import ALGOS as OFF_POLICY
 
