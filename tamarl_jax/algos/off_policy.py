@@ -52,7 +52,7 @@ from tamarl_jax.algos.replay import Replay, sample_mixed
 from tamarl_jax.algos.rollout import EnvBatch, reduce_records, step_record
 from tamarl_jax.algos.scheduler import SchedulerConfig
 from tamarl_jax.safety import SafetyConfig
-from tamarl_jax.topology import WARNING, dynamic_discount
+from tamarl_jax.topology import WARNING
 
 TA_SWITCHES = ("topology_state", "topology_reward", "dynamic_discount", "dual_pool")
 FAMILIES = ("maddpg", "masac", "qddpg", "maac", "facmac")
@@ -280,14 +280,11 @@ class OffPolicyState:
 
 
 def make_env_for(cfg: OffPolicyConfig):
-    """The environment of ``cfg`` with its topology switches applied."""
-    from tamarl_jax.envs import make_env
+    """The environment of ``cfg`` with its topology switches applied (MAPPO's, shared: the
+    fields it reads have the same meaning here)."""
+    from tamarl_jax.algos.mappo import make_env_for as shared
 
-    ov = dict(cfg.env_overrides)
-    ov["topology"] = {**(ov.get("topology") or {}), "aware": cfg.topology_state, "reward": cfg.topology_reward}
-    ov["obs_time_left"] = cfg.time_limit == "terminal"
-    ov["concurrency"] = cfg.dynamic_concurrency
-    return make_env(cfg.scenario, **ov)
+    return shared(cfg)
 
 
 def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
@@ -305,7 +302,7 @@ def losses_for(cfg: OffPolicyConfig, action_size: int) -> Losses:
 def make_train(config: OffPolicyConfig, env=None):
     """Build the training functions of ``config`` (``env`` defaults to ``make_env_for(config)``):
     a ``mappo.Trainer`` (init, train_chunk, train, act, collect; no GAE)."""
-    from tamarl_jax.algos.mappo import Trainer
+    from tamarl_jax.algos.mappo import Trainer, step_discount
 
     cfg = config.validate()
     env = make_env_for(cfg) if env is None else env
@@ -372,11 +369,6 @@ def make_train(config: OffPolicyConfig, env=None):
         return OffPolicyState(params=params, target=target, opt_state=opt, replay=replay, env_state=es, key=key,
                               update=z, env_steps=z, grad_steps=z)
 
-    def step_discount(status):
-        gamma = dynamic_discount(status, topo_cfg) if cfg.dynamic_discount else jnp.full(jnp.shape(status), cfg.gamma,
-                                                                                          jnp.float32)
-        return gamma ** (1.0 / control_steps) if cfg.discount_per_schedule_step else gamma
-
     def risky(status, next_status, tp):
         r = (status >= WARNING) | (next_status >= WARNING)
         return r | (tp >= cfg.risky_tp) if cfg.risky_tp is not None else r
@@ -399,7 +391,7 @@ def make_train(config: OffPolicyConfig, env=None):
         terminal = s2.done > 0
         if cfg.time_limit == "bootstrap":
             terminal = terminal & ~(s2.info["truncated"] > 0)
-        disc = step_discount(status) * (1.0 - terminal.astype(jnp.float32))
+        disc = step_discount(cfg, status, topo_cfg, control_steps) * (1.0 - terminal.astype(jnp.float32))
         rows = {"obs": s.obs, "global_state": gs, "action": act, "reward": cfg.reward_scale * reward,
                 "next_obs": final_obs, "next_global_state": final_gs, "discount": disc,
                 "status": status.astype(jnp.int32)}
