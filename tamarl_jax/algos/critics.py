@@ -17,9 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def _dense(n: int, scale: float = np.sqrt(2)) -> nn.Dense:
-    return nn.Dense(n, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros)
+from tamarl_jax.algos.layers import dense
 
 
 class MLP(nn.Module):
@@ -32,8 +30,8 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x):
         for h in self.hidden:
-            x = nn.relu(_dense(h)(x))
-        return _dense(self.out, self.out_scale)(x)
+            x = nn.relu(dense(h)(x))
+        return dense(self.out, self.out_scale)(x)
 
 
 class DeterministicActor(nn.Module):
@@ -145,8 +143,8 @@ class _Attention(nn.Module):
             raise ValueError(f"AttentionQ.embed ({self.embed}) must be a multiple of heads ({self.heads})")
         d = self.embed // self.heads
         rep = jnp.broadcast_to(global_state[..., None, :], global_state.shape[:-1] + (n, global_state.shape[-1]))
-        own = nn.relu(_dense(self.embed)(jnp.concatenate([obs, actions, rep], axis=-1)))  # (..., N, E)
-        enc = nn.relu(_dense(self.embed)(jnp.concatenate([obs, actions], axis=-1)))  # (..., N, E)
+        own = nn.relu(dense(self.embed)(jnp.concatenate([obs, actions, rep], axis=-1)))  # (..., N, E)
+        enc = nn.relu(dense(self.embed)(jnp.concatenate([obs, actions], axis=-1)))  # (..., N, E)
         split = lambda x: x.reshape(x.shape[:-1] + (self.heads, d))
         q = split(nn.Dense(self.embed, use_bias=False)(own))  # (..., N, H, d)
         k = split(nn.Dense(self.embed, use_bias=False)(enc))
@@ -169,9 +167,9 @@ class MonotonicMixer(nn.Module):
     @nn.compact
     def __call__(self, q, global_state):
         n, e = q.shape[-1], self.embed
-        hyper = lambda out, name: nn.Sequential([_dense(self.hyper_hidden), nn.relu, _dense(out, 1.0)], name=name)
+        hyper = lambda out, name: nn.Sequential([dense(self.hyper_hidden), nn.relu, dense(out, 1.0)], name=name)
         w1 = jnp.abs(hyper(n * e, "hyper_w1")(global_state)).reshape(global_state.shape[:-1] + (n, e))
-        b1 = _dense(e, 1.0)(global_state)
+        b1 = dense(e, 1.0)(global_state)
         h = nn.elu(jnp.einsum("...n,...ne->...e", q, w1) + b1)
         w2 = jnp.abs(hyper(e, "hyper_w2")(global_state))
         b2 = hyper(1, "hyper_b2")(global_state)[..., 0]

@@ -16,9 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def _dense(n: int, scale: float) -> nn.Dense:
-    return nn.Dense(n, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros)
+from tamarl_jax.algos.layers import dense
 
 
 class Actor(nn.Module):
@@ -32,8 +30,8 @@ class Actor(nn.Module):
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         x = obs
         for h in self.hidden:
-            x = nn.tanh(_dense(h, np.sqrt(2))(x))
-        mean = _dense(self.action_size, 0.01)(x)
+            x = nn.tanh(dense(h, np.sqrt(2))(x))
+        mean = dense(self.action_size, 0.01)(x)
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_size,))
         return mean, log_std
 
@@ -51,10 +49,10 @@ class Critic(nn.Module):
     def __call__(self, global_state: jax.Array, agent_obs: jax.Array):
         x = jnp.concatenate([global_state, agent_obs], axis=-1)
         for h in self.hidden:
-            x = nn.tanh(_dense(h, np.sqrt(2))(x))
-        v = _dense(1, 1.0)(x)[..., 0]
+            x = nn.tanh(dense(h, np.sqrt(2))(x))
+        v = dense(1, 1.0)(x)[..., 0]
         if self.risk_classes:
-            return v, _dense(self.risk_classes, 0.01)(x)
+            return v, dense(self.risk_classes, 0.01)(x)
         return v
 
 

@@ -48,6 +48,7 @@ import numpy as np
 import optax
 from flax import struct
 
+from tamarl_jax.algos.layers import dense, orthogonal
 from tamarl_jax.algos.losses import clipped_surrogate, weighted_mean
 from tamarl_jax.algos.value_norm import ValueNorm
 
@@ -108,10 +109,6 @@ class SchedulerConfig:
         return self.mode == "learned"
 
 
-def _dense(n: int, scale: float) -> nn.Dense:
-    return nn.Dense(n, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros)
-
-
 class SchedulerNet(nn.Module):
     """One decision: (carry (c, h) each (..., H), global state x (..., G), pairs (..., K, N, F))
     -> (carry', logits (..., K, N + 1) with column 0 = wait, normalised value (...))."""
@@ -120,16 +117,16 @@ class SchedulerNet(nn.Module):
 
     @nn.compact
     def __call__(self, carry, x, pairs):
-        e = nn.tanh(_dense(self.hidden, np.sqrt(2))(x))
-        carry, h = nn.OptimizedLSTMCell(self.hidden)(carry, e)
+        e = nn.tanh(dense(self.hidden, np.sqrt(2))(x))
+        carry, h = nn.OptimizedLSTMCell(self.hidden, recurrent_kernel_init=orthogonal())(carry, e)
         hp = jnp.broadcast_to(h[..., None, None, :], pairs.shape[:-1] + (self.hidden,))
-        z = nn.tanh(_dense(self.hidden, np.sqrt(2))(jnp.concatenate([hp, pairs], -1)))
-        arm = _dense(1, 0.01)(z)[..., 0]
+        z = nn.tanh(dense(self.hidden, np.sqrt(2))(jnp.concatenate([hp, pairs], -1)))
+        arm = dense(1, 0.01)(z)[..., 0]
         task = jnp.mean(pairs, axis=-2)
         hk = jnp.broadcast_to(h[..., None, :], task.shape[:-1] + (self.hidden,))
-        w = nn.tanh(_dense(self.hidden, np.sqrt(2))(jnp.concatenate([hk, task], -1)))
-        wait = _dense(1, 0.01)(w)[..., 0]
-        v = _dense(1, 1.0)(h)[..., 0]
+        w = nn.tanh(dense(self.hidden, np.sqrt(2))(jnp.concatenate([hk, task], -1)))
+        wait = dense(1, 0.01)(w)[..., 0]
+        v = dense(1, 1.0)(h)[..., 0]
         return carry, jnp.concatenate([wait[..., None], arm], -1), v
 
 
