@@ -115,11 +115,6 @@ def main(argv=None) -> None:
     ap.add_argument("--out", help="write results JSON here")
     ap.add_argument("--csv", help="write one row per variant and evaluation here")
     args = ap.parse_args(argv)
-    from tamarl_jax.cli import cpu_thread_pool_workaround
-
-    if any(cpu_thread_pool_workaround(p.split("=", 1)[1]) for v in args.variants.split(";")
-           for p in split_top(v) if p.strip().startswith("algo=")):
-        print("XLA_FLAGS += --xla_cpu_multi_thread_eigen=false for every variant of this process (docs/off_policy.md)")
     mcfg0, rcfg0 = load_config(args.config)
     hw = hardware()
     print(f"hardware: {hw}")

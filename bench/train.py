@@ -107,11 +107,6 @@ def main(argv=None) -> None:
     ap.add_argument("--devices", default="1", help="comma-separated device counts to split the env batch over")
     ap.add_argument("--out", help="write results JSON here")
     args = ap.parse_args(argv)
-    from tamarl_jax.cli import cpu_thread_pool_workaround
-
-    if any(cpu_thread_pool_workaround(a) for a in args.algos.split(",")):
-        print("XLA_FLAGS += --xla_cpu_multi_thread_eigen=false for every algorithm of this process (the off-policy "
-              "programs wedged XLA:CPU's Eigen pool without it, docs/off_policy.md)")
     hw = hardware()
     print(f"hardware: {hw}  devices: {jax.devices()}")
     rows = []

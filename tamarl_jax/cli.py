@@ -27,23 +27,6 @@ def _positive(name):
     return parse
 
 
-def cpu_thread_pool_workaround(algo: str, environ=os.environ) -> bool:
-    """For the off-policy algorithms, add ``--xla_cpu_multi_thread_eigen=false`` to XLA_FLAGS
-    (unless the caller set that flag): on this project's 2-core CPU, MASAC's training program on
-    the simple scenario wedged XLA:CPU's multi-threaded Eigen pool (every worker idle, the result
-    never ready) twice in two runs, and ran to the end with the flag; MAAC's wedged once with it
-    too, so the flag lowers the risk without removing it (docs/off_policy.md). It must be set
-    before JAX compiles anything; the flag has no effect on a GPU's programs.
-    Returns whether it was added."""
-    from tamarl_jax.algos.off_policy import ALGOS as OFF_POLICY
-
-    flags = environ.get("XLA_FLAGS", "")
-    if algo not in OFF_POLICY or "xla_cpu_multi_thread_eigen" in flags:
-        return False
-    environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false").strip()
-    return True
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tamarl", description="Train and evaluate MAPPO / TA-MAPPO on the soft-arm env.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -106,7 +89,6 @@ def main(argv: list[str] | None = None) -> int:
             init_distributed()
 
             mcfg, rcfg = load_config(args.config, algo=args.algo, seeds=args.seeds)
-            cpu_thread_pool_workaround(mcfg.algo)
             if args.resume and args.force:
                 raise TrainConfigError("--resume continues the run in --out and --force replaces it: give one of them")
             if args.safety is not None:

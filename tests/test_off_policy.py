@@ -321,16 +321,3 @@ def test_off_policy_run_through_the_cli_trains_evaluates_and_writes_its_metrics(
     header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"critic_loss", "actor_loss", "replay_size", "risky_size", "risky_share"} <= set(header)
 
-
-def test_the_cli_turns_off_xla_cpus_multithreaded_eigen_for_off_policy_algorithms_only():
-    from tamarl_jax.cli import cpu_thread_pool_workaround
-
-    env = {"XLA_FLAGS": "--xla_backend_optimization_level=0"}
-    assert cpu_thread_pool_workaround("ta_masac", env)
-    assert env["XLA_FLAGS"] == "--xla_backend_optimization_level=0 --xla_cpu_multi_thread_eigen=false"
-    assert not cpu_thread_pool_workaround("masac", env)  # already there: unchanged
-    mine = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
-    assert not cpu_thread_pool_workaround("maddpg", mine) and mine["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=true"
-    none = {}
-    assert not cpu_thread_pool_workaround("ta_mappo", none) and none == {}
-    assert cpu_thread_pool_workaround("facmac", none) and none["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=false"
