@@ -219,7 +219,9 @@ def test_learned_scheduler_respects_c4_c5_reach_and_eq27_over_random_rollouts(en
                 continue
             assert not np.array_equal(c_out[e, i], c_in[e, i])
             if t[e, i] == 0:
-                np.testing.assert_array_equal(c_out[e, i], c_stale[e, i])
+                # the same decision from the zeroed carry, to float32 rounding: XLA computes the
+                # two decisions' LSTM steps separately and may round them differently (1.5e-8 seen)
+                np.testing.assert_allclose(c_out[e, i], c_stale[e, i], rtol=0, atol=1e-7)
             else:
                 assert not np.allclose(c_out[e, i], c_stale[e, i])
             new = [(j, post[e, i, j]) for j in range(n) if post[e, i, j] != pre[e, i, j]]
