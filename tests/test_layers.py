@@ -37,27 +37,38 @@ def test_orthonormal_columns_rejects_wide_matrices():
         orthonormal_columns(jnp.ones((2, 3)))
 
 
-@pytest.mark.parametrize("shape", [(7, 7), (5, 12), (12, 5), (256, 64), (2, 3, 4)])
-def test_orthogonal_is_jaxs_initialiser_without_lapack(shape):
+@pytest.mark.parametrize("shape,axis", [((7, 7), -1), ((5, 12), -1), ((12, 5), -1), ((256, 64), -1), ((5, 12), 0),
+                                        ((2, 3, 4), -1), ((2, 3, 4), 0), ((2, 3, 4), 1)])
+def test_orthogonal_matches_jaxs_initialiser(shape, axis):
     """The same Gaussian draw and the same matrix as jax.nn.initializers.orthogonal (which
-    calls LAPACK's QR), up to float32 rounding, with orthonormal rows or columns times the gain."""
+    calls LAPACK's QR), up to float32 rounding, with orthonormal rows or columns (along
+    ``axis``) times the gain."""
     key = jax.random.PRNGKey(11)
-    w = orthogonal(1.7)(key, shape)
-    np.testing.assert_allclose(w, jax.nn.initializers.orthogonal(1.7)(key, shape), atol=1e-6)
-    flat = np.asarray(w, np.float64).reshape(-1, shape[-1]) / 1.7
+    w = orthogonal(1.7, column_axis=axis)(key, shape, jnp.float32)
+    np.testing.assert_allclose(w, jax.nn.initializers.orthogonal(1.7, column_axis=axis)(key, shape), atol=1e-6)
+    flat = np.moveaxis(np.asarray(w, np.float64), axis, -1).reshape(-1, shape[axis]) / 1.7
     gram = flat.T @ flat if flat.shape[0] >= flat.shape[1] else flat @ flat.T
     np.testing.assert_allclose(gram, np.eye(gram.shape[0]), atol=1e-6)
 
 
-def test_orthogonal_float64():
+def test_orthogonal_float64_empty_and_bad_dtypes():
     with jax.enable_x64(True):
-        w = orthogonal()(jax.random.PRNGKey(0), (30, 20), jnp.float64)
+        key = jax.random.PRNGKey(0)
+        w = orthogonal()(key, (30, 20), jnp.float64)
         assert w.dtype == jnp.float64
         np.testing.assert_allclose(np.asarray(w).T @ np.asarray(w), np.eye(20), atol=2e-15)
+        np.testing.assert_allclose(w, jax.nn.initializers.orthogonal()(key, (30, 20), jnp.float64), atol=2e-15)
+    assert orthogonal()(jax.random.PRNGKey(0), (4, 0)).shape == (4, 0)
+    with pytest.raises(ValueError, match="real floating dtype"):
+        orthogonal()(jax.random.PRNGKey(0), (3, 3), jnp.complex64)
+    with pytest.raises(ValueError, match="at least 2 dimensions"):
+        orthogonal()(jax.random.PRNGKey(0), (3,))
 
 
 def lapack_calls(fn, *args) -> list[str]:
-    return sorted(set(re.findall(r"custom_call @(\w*lapack\w*)", jax.jit(fn).lower(*args).as_text())))
+    """The LAPACK custom calls of ``fn``'s program as lowered for the CPU."""
+    text = jax.jit(fn).trace(*args).lower(lowering_platforms=("cpu",)).as_text()
+    return sorted(set(re.findall(r"custom_call @(\w*lapack\w*)", text)))
 
 
 def test_initialisation_programs_call_no_lapack():
@@ -70,6 +81,12 @@ def test_initialisation_programs_call_no_lapack():
     sched = SchedulerNet(8)
     inits = {
         "actor": lambda k: networks.Actor(2, (32, 32)).init(k, obs),
+        "per-arm actors": lambda k: jax.vmap(networks.Actor(2, (32,)).init, in_axes=(0, None))(
+            jax.random.split(k, 4), obs),
+        "critic with risk head": lambda k: networks.Critic((32, 32), 3).init(k, gs, obs[0]),
+        "deterministic actor": lambda k: critics.DeterministicActor(2, (32,)).init(k, obs),
+        "Gaussian actor": lambda k: critics.GaussianActor(2, (32,)).init(k, obs),
+        "quantile CentralQ": lambda k: critics.CentralQ((32,), 8).init(k, gs, obs, act),
         "twin CentralQ": lambda k: twin.init(k, gs, obs, act),
         "twin AttentionQ": lambda k: attn.init(k, gs, obs, act),
         "FactoredQ": lambda k: critics.FactoredQ((32,), 8, 16).init(k, gs, obs, act),

@@ -289,17 +289,13 @@ def test_each_algorithm_learns_the_point_mass_task_and_resumes_exactly(tmp_path,
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_off_policy_run_through_the_cli_trains_evaluates_and_writes_its_metrics(tmp_path, monkeypatch):
+def test_off_policy_run_through_the_cli_trains_evaluates_and_writes_its_metrics(tmp_path):
     """`tamarl train --algo ta_maddpg` on a tiny arms config (the shared config file with an
     ``offpolicy:`` section): the driver trains, evaluates and writes its files with the
     off-policy metrics."""
     import json
-    import os
 
     from tamarl_jax.cli import main
-
-    # the CLI adds an XLA flag for off-policy runs (see the last test); keep it out of this worker's later tests
-    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
 
     import yaml
     from tests.test_train_cli import TINY
@@ -320,4 +316,3 @@ def test_off_policy_run_through_the_cli_trains_evaluates_and_writes_its_metrics(
     assert "completion_rate" in res["final_eval"]
     header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"critic_loss", "actor_loss", "replay_size", "risky_size", "risky_share"} <= set(header)
-

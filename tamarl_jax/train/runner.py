@@ -39,10 +39,10 @@ SCHEDULER_KEYS = SCHED_METRIC_KEYS + SCHEDULER_EPISODE_KEYS
 @dataclasses.dataclass
 class Built:
     """Compiled-once functions of one config: init over a (S, 2) key batch (``lax.map`` over
-    seeds, which compiled a little faster than ``vmap`` on the medium scenario) and chunks of n updates over a seed-batched state (``chunk(n)``,
-    vmapped over seeds, cached per n and placement). With ``shardings`` (``train.sharding``:
-    the state's placement on a device mesh) init creates the state in that placement and the
-    chunk is compiled for it."""
+    seeds, which compiled a little faster than ``vmap`` on the medium scenario) and chunks of n
+    updates over a seed-batched state (``chunk(n)``, vmapped over seeds, cached per n and
+    placement). With ``shardings`` (``train.sharding``: the state's placement on a device mesh)
+    init creates the state in that placement and the chunk is compiled for it."""
 
     trainer: Trainer
     init: Callable
