@@ -279,14 +279,6 @@ class OffPolicyState:
     grad_steps: jax.Array
 
 
-def make_env_for(cfg: OffPolicyConfig):
-    """The environment of ``cfg`` with its topology switches applied (MAPPO's, shared: the
-    fields it reads have the same meaning here)."""
-    from tamarl_jax.algos.mappo import make_env_for as shared
-
-    return shared(cfg)
-
-
 def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
     adam = optax.adam(lr)
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm > 0 else adam
@@ -300,9 +292,10 @@ def losses_for(cfg: OffPolicyConfig, action_size: int) -> Losses:
 
 
 def make_train(config: OffPolicyConfig, env=None):
-    """Build the training functions of ``config`` (``env`` defaults to ``make_env_for(config)``):
+    """Build the training functions of ``config`` (``env`` defaults to ``mappo.make_env_for(config)``,
+    whose fields mean the same here):
     a ``mappo.Trainer`` (init, train_chunk, train, act, collect; no GAE)."""
-    from tamarl_jax.algos.mappo import Trainer, step_discount
+    from tamarl_jax.algos.mappo import Trainer, make_env_for, step_discount
 
     cfg = config.validate()
     env = make_env_for(cfg) if env is None else env
