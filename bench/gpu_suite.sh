@@ -18,6 +18,9 @@
 #   bench/gpu_suite.sh sweep   learning per env step of variants of the CPU main job's config (2 seeds x 64 envs,
 #                              STEPS env steps per seed each, default what the CPU trains in its 8 minutes;
 #                              bench/sweep.py, BUDGET s in all)
+#   bench/gpu_suite.sh psweep  the same as sweep with each variant a separate process, PAR (4) at a time on the one GPU
+#                              (the CPU-shaped runs leave most of the GPU idle), every process stopped when BUDGET s
+#                              have passed since the first started; JSON and log per variant ($OUT/psweep_I.*)
 #   bench/gpu_suite.sh scheduler  TA-MAPPO with the greedy rule and with the learned scheduler at equal env steps
 #                              (tamarl_jax/configs/train_simple_gpu.yaml, STEPS env steps per seed each; bench/sweep.py)
 # Results go to $OUT (default ./gpu_out): JSON and log per benchmark; metrics.csv,
@@ -136,10 +139,24 @@ sweep)
   VARIANTS=${VARIANTS:-"base;init_log_std=-1;init_log_std=-1,lr=1e-3;init_log_std=-1,lr=1e-3,lr_schedule=linear;init_log_std=-1,epochs=8;init_log_std=-1,minibatch_size=512;init_log_std=-1,clip_eps=0.2;init_log_std=-1.5;init_log_std=-1,hidden=[64,64]"}
   sweep sweep simple 60
   ;;
+psweep)
+  STEPS=${STEPS:-368640}; BUDGET=${BUDGET:-570}; PAR=${PAR:-4}; CONFIG=${CONFIG:-simple}
+  VARIANTS=${VARIANTS:-"base;init_log_std=-1;init_log_std=-1,lr=1e-3;init_log_std=-1,clip_eps=0.2"}
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.18} OUT STEPS BUDGET CONFIG PY
+  export PSWEEP_START=$(date +%s)
+  echo "$VARIANTS" | tr ';' '\n' | awk '{print NR-1 "\t" $0}' > "$OUT/psweep_variants.tsv"
+  xargs -P "$PAR" -d '\n' -n 1 bash -c '
+    i=${1%%$(printf "\t")*}; v=${1#*$(printf "\t")}
+    left=$((BUDGET - $(date +%s) + PSWEEP_START)); [ "$left" -gt 30 ] || { echo "variant $i ($v): no time left"; exit 0; }
+    timeout "$left" "$PY" bench/sweep.py --config "$CONFIG" --steps "$STEPS" --eval-every 60 --variants "$v" \
+      --out "$OUT/psweep_$i.json" > "$OUT/psweep_$i.log" 2>&1
+    echo "variant $i ($v): exit $?"; grep -E "updates,|completion det" "$OUT/psweep_$i.log" | tail -8 | cut -c1-300' _ \
+    < "$OUT/psweep_variants.tsv"
+  ;;
 scheduler)
   STEPS=${STEPS:-1638400}; BUDGET=${BUDGET:-520}
   VARIANTS=${VARIANTS:-"base;scheduler.mode=learned"}
   sweep scheduler simple_gpu 50
   ;;
-*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|offpolicy|devices|sweep|scheduler" >&2; exit 2 ;;
+*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|offpolicy|devices|sweep|psweep|scheduler" >&2; exit 2 ;;
 esac
