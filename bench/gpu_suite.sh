@@ -3,6 +3,7 @@
 #   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (time limits sum to ~7 min)
 #   bench/gpu_suite.sh short   the headline case of each benchmark only (time limits sum to ~5 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on tamarl_jax/configs/train_simple_gpu.yaml (BUDGET s each)
+#   bench/gpu_suite.sh complex TA-MAPPO on tamarl_jax/configs/train_complex_gpu.yaml for BUDGET s (default 540)
 #   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, tamarl_jax/configs/train_medium_gpu.yaml
 #   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, tamarl_jax/configs/train_medium_gpu.yaml, up to STEPS
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
@@ -83,6 +84,14 @@ learn)
   done
   cp /tmp/learn_ta_mappo/rollout.gif "$OUT/ta_mappo_rollout.gif" 2>/dev/null
   ;;
+complex)
+  BUDGET=${BUDGET:-540}
+  "$PY" -m tamarl_jax.cli train --config complex_gpu --time-budget "$BUDGET" --no-progress \
+    --out /tmp/complex > /tmp/complex.log 2>&1
+  grep -E "^training|^update [0-9]+0/|eval:|^final|^  [a-zC]|^stopping" /tmp/complex.log | tail -30
+  for f in metrics.csv evals.csv results.json rollout.gif; do cp "/tmp/complex/$f" "$OUT/complex_$f" 2>/dev/null; done
+  cp /tmp/complex.log "$OUT/complex.log"
+  ;;
 claim)
   BUDGET=${BUDGET:-250}
   "$PY" -m tamarl_jax.cli train --config medium_gpu --algo ta_mappo --time-budget "$BUDGET" \
@@ -158,5 +167,5 @@ scheduler)
   VARIANTS=${VARIANTS:-"base;scheduler.mode=learned"}
   sweep scheduler simple_gpu 50
   ;;
-*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|offpolicy|devices|sweep|psweep|scheduler" >&2; exit 2 ;;
+*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|offpolicy|devices|sweep|psweep|complex|scheduler" >&2; exit 2 ;;
 esac
