@@ -22,6 +22,15 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not i
 
     _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="tamarl-jax-xla-cache-")
 
+# The same for the environments' reach tables (envs/reach.py): one disk cache per pytest run,
+# shared by its workers and subprocesses, empty at the start, so the suite never reads a table
+# left by another checkout and settles each arm model once rather than once per process.
+_OWN_TABLES = None
+if "TAMARL_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
+    import tempfile
+
+    _OWN_TABLES = os.environ["TAMARL_CACHE_DIR"] = tempfile.mkdtemp(prefix="tamarl-jax-tables-")
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
@@ -60,7 +69,8 @@ def pytest_collection_modifyitems(config, items):
 
 
 def pytest_unconfigure(config):
-    if _OWN_CACHE is not None:
-        import shutil
+    import shutil
 
-        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+    for own in (_OWN_CACHE, _OWN_TABLES):
+        if own is not None:
+            shutil.rmtree(own, ignore_errors=True)

@@ -8,12 +8,23 @@ over the last 20% of that time, which removes the residual sway. By the axial sy
 hanging arm, bending towards azimuth phi rotates the tip about the vertical axis through the
 mount, so a table over (b, e) gives the whole reachable set: radial offset r(b, e) and depth
 d(b, e) below the mount, in m.
+
+Settling the table compiles and runs the rod model (about half a minute on a 2-core CPU), once
+per arm model and process. The settled shapes are also kept on disk, in ``TAMARL_CACHE_DIR``
+(default ``~/.cache/tamarl_jax``; an empty value turns the disk cache off), under a key of the
+arm model, the settling time, the command grid, the float width, the JAX version and the source
+of the rod model and of this module, so a change to any of them computes the table afresh. A
+file is written whole and renamed into place; one that cannot be read is recomputed.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import os
+import pathlib
+import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -64,8 +75,66 @@ def reach_table(p: P.RodParams, settle_s: float = 4.0) -> ReachTable:
     return _single_arm_table(dataclasses.replace(p, n_arms=1), settle_s)
 
 
+def cache_dir() -> pathlib.Path | None:
+    """The reach tables' disk cache: ``TAMARL_CACHE_DIR``, default ``~/.cache/tamarl_jax``; None
+    when the variable is set to an empty string."""
+    d = os.environ.get("TAMARL_CACHE_DIR")
+    if d is None:
+        d = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "tamarl_jax")
+    return pathlib.Path(d) if d else None
+
+
+def _cache_key(q: P.RodParams, settle_s: float) -> str:
+    """Digest of everything the settled shapes depend on (see the module docstring)."""
+    h = hashlib.sha256()
+    h.update(repr((q, float(settle_s), BENDS, EXTENSIONS, bool(jax.config.jax_enable_x64), jax.__version__)).encode())
+    sources = sorted(pathlib.Path(P.__file__).parent.glob("*.py")) + [pathlib.Path(__file__)]
+    for f in sources:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:32]
+
+
+def _load(path: pathlib.Path) -> np.ndarray | None:
+    try:
+        with np.load(path) as f:
+            return np.array(f["shapes"])
+    except (OSError, KeyError, ValueError, EOFError):
+        return None
+
+
+def _store(path: pathlib.Path, shapes: np.ndarray) -> None:
+    """Write ``shapes`` to ``path`` atomically (a temporary file renamed into place); a cache that
+    cannot be written is left alone (the table is recomputed next time)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, shapes=shapes)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 @functools.lru_cache(maxsize=None)
 def _single_arm_table(q: P.RodParams, settle_s: float) -> ReachTable:
+    where = cache_dir()
+    path = where / f"reach-{_cache_key(q, settle_s)}.npz" if where is not None else None
+    shapes = _load(path) if path is not None and path.exists() else None
+    if shapes is None or shapes.shape != (len(BENDS) * len(EXTENSIONS), q.n_nodes, 3):
+        shapes = _settle_shapes(q, settle_s)
+        if path is not None:
+            _store(path, shapes)
+    b, e = np.meshgrid(np.asarray(BENDS), np.asarray(EXTENSIONS), indexing="ij")
+    tips = shapes[:, -1]
+    return ReachTable(bend=jnp.asarray(b.ravel(), jnp.float32), extension=jnp.asarray(e.ravel(), jnp.float32),
+                      radial=jnp.asarray(np.hypot(tips[:, 0], tips[:, 1]), jnp.float32),
+                      depth=jnp.asarray(-tips[:, 2], jnp.float32), shape=jnp.asarray(shapes, jnp.float32))
+
+
+def _settle_shapes(q: P.RodParams, settle_s: float) -> np.ndarray:
+    """(R, M, 3) settled centrelines [m] relative to the mount, one per (bend, extension) command
+    of the grid (bend outer), each the mean over the last 20 % of ``settle_s`` simulated seconds."""
     base = P.hanging_bases(jnp.zeros((1, 3)))
     ws = P.Workspace(lo=jnp.full((3,), -1e3), hi=jnp.full((3,), 1e3))
     obst = P.Obstacles.empty(1)
@@ -84,11 +153,7 @@ def _single_arm_table(q: P.RodParams, settle_s: float) -> ReachTable:
         _, xs = jax.lax.scan(body, s0, None, length=n_steps)
         return jnp.mean(xs[-tail:], axis=0)
 
-    shapes = np.asarray(jax.jit(jax.vmap(settle))(actions))
-    tips = shapes[:, -1]
-    return ReachTable(bend=jnp.asarray(b, jnp.float32), extension=jnp.asarray(e, jnp.float32),
-                      radial=jnp.asarray(np.hypot(tips[:, 0], tips[:, 1]), jnp.float32),
-                      depth=jnp.asarray(-tips[:, 2], jnp.float32), shape=jnp.asarray(shapes, jnp.float32))
+    return np.asarray(jax.jit(jax.vmap(settle))(actions))
 
 
 def inverse(table: ReachTable, radial, depth) -> tuple[jax.Array, jax.Array]:
