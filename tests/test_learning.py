@@ -16,22 +16,20 @@ TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 
 # train_tiny.yaml (2 arms, 1 target, no obstacles) with one control step per schedule
 # step, so a process needs its tip held for 6, 6 and 1 control steps, and a 120-step (6 s)
-# window; 1 seed x 32 envs x 16 steps per update, minibatch 256, lr 1e-3. The uniform random
-# policy completes 0 % on the 16 evaluation layouts, and so does the untrained policy, which the
-# test evaluates as its random baseline (the same compiled evaluation as the trained one). The
-# trained policies' completion depends on the compiled program's rounding (training amplifies
-# it), so the test takes the mean of the deterministic and stochastic policies. Measured (2-core
-# CPU, JAX 0.10.2), deterministic / stochastic: 35.4 / 52.1 % with the three programs below at
-# full optimisation (FULL_OPT), the rest of the process at the suite's level 0; earlier, 39.6 /
-# 37.5 % with everything at level 0 and 22.9 / 31.2 % with everything at full optimisation, but
-# 8.3 / 18.8 % with only the chunk and the evaluation at full optimisation (the initial state's
-# rounding differs). The mean is >= 13.5 % in all of them, and 0 with no learning (lr 1e-12).
-UPDATES = 100  # 51,200 env steps
+# window; 1 seed x 32 envs x 16 steps per update, minibatch 256, lr 1e-3, PPO clip 0.2. The
+# uniform random policy completes 0 % on the 16 evaluation layouts, and so does the untrained
+# policy, which the test evaluates as its random baseline (the same compiled evaluation as the
+# trained one). The trained policies' completion depends on the compiled program's rounding
+# (training amplifies it), so the test takes the mean of the deterministic and stochastic
+# policies. Measured (2-core CPU, JAX 0.10.2, another job sharing the cores), deterministic /
+# stochastic: 43.8 / 20.8 % after 30 updates, 47.9 / 33.3 % after 50; with clip 0.1, 35.4 /
+# 52.1 % after 100 updates. The mean is 0 with no learning (lr 1e-12: 0 / 0 % after 40 updates).
+UPDATES = 40  # 20,480 env steps
 # The suite compiles at LLVM optimisation level 0 (tests/conftest.py), which compiles these two
 # programs no faster but runs them about 4.5 times slower (the tiny env's step: 386 against
-# 1,858 env steps/s, 2-core CPU). This test runs far more than it compiles, so its training chunk
-# and its evaluation (and the initial state) are compiled at full optimisation, a per-program XLA
-# option: the test took 273 s beside another job, against 380 s alone before (2-core CPU).
+# 1,858 env steps/s, 2-core CPU): at level 0 its 20,480 training steps alone would take about as
+# long as the compiles, so its training chunk and its evaluation (and the initial state) are
+# compiled at full optimisation, a per-program XLA option.
 FULL_OPT = {"xla_backend_optimization_level": 3}
 
 
@@ -39,7 +37,7 @@ def test_short_training_beats_a_random_policy():
     mcfg, rcfg = load_config(TINY)
     env_o = {**mcfg.env_overrides, "schedule": {"control_steps": 1, "time_window": 120}}
     mcfg = dataclasses.replace(mcfg, env_overrides=env_o, num_envs=32, rollout_len=16, minibatch_size=256,
-                               lr=1e-3, epochs=4, hidden=(64, 64))
+                               lr=1e-3, epochs=4, hidden=(64, 64), clip_eps=0.2)
     rcfg = dataclasses.replace(rcfg, seeds=1)
     built = build(mcfg)
     # the product's init, evaluation and training chunk, re-jitted with FULL_OPT (``__wrapped__``:
