@@ -1,10 +1,14 @@
 # Default TA-MAPPO run on the simple scenario (4 arms, 4 targets, with its entanglement pressure),
 # sized for a 2-core CPU: 2 seeds x 64 envs x 32 steps per update (8,192 arm transitions per seed
-# and update, 8 minibatches of 1,024), stopped by its wall-clock budget of 8 minutes (compile
-# included; the final evaluation and the GIF follow). 64 envs rather than 8: the larger batch
-# kept improving where the 8-env runs stalled, and runs more env steps per second on this CPU
-# (docs/training.md). lr 3e-4, not Table 3's 1e-4 (docs/training.md compares 1e-4, 3e-4
-# and 1e-3).
+# and update, 8 minibatches of 1,024), stopped by its wall-clock budget of 7 minutes (compile
+# included; the final evaluation and the GIF follow, so the whole job stays within 10 minutes on
+# a slow day). 64 envs rather than 8: the larger batch kept improving where the 8-env runs
+# stalled, and runs more env steps per second on this CPU (docs/training.md). lr 3e-4, not
+# Table 3's 1e-4 (docs/training.md compares 1e-4, 3e-4 and 1e-3). Initial log std -1, the widest
+# exploration that leaves the hold rule's work intact, and the discount per control step rather
+# than per schedule step (a 5-s horizon instead of 20 s): at equal env steps the two together
+# learned about 10 points more completion than the earlier -0.5 and discount per schedule step
+# (docs/training.md).
 algo: ta_mappo
 scenario: simple
 env: {}
@@ -15,6 +19,8 @@ mappo:
   epochs: 4
   minibatch_size: 1024
   lr: 3.0e-4
+  init_log_std: -1.0
+  discount_per_schedule_step: false
   gamma: 0.99
   gae_lambda: 0.95
   clip_eps: 0.10
@@ -45,4 +51,4 @@ run:
   eval_seed: 12345
   gif: true
   gif_frames: 40
-  max_wall_s: 480
+  max_wall_s: 420

@@ -1,8 +1,7 @@
 # One-hour TA-MAPPO run on the simple scenario (with its entanglement pressure) for a 2-core CPU:
-# tamarl_jax/configs/train_simple.yaml with 3 seeds, an initial log std of -1 (the widest exploration noise
-# that leaves the hold rule's work intact, docs/training.md) and a 60-minute wall-clock budget
-# (compile included). Measured: 1,100 updates, 58 % deterministic and 57 % stochastic evaluation
-# completion (docs/training.md).
+# tamarl_jax/configs/train_simple.yaml (init log std -1, discount per control step) with 3 seeds and
+# a wall-clock budget of 57.5 minutes (compile included), so that the run with its final
+# evaluation and GIF stays within an hour (docs/training.md has its curves).
 algo: ta_mappo
 scenario: simple
 env: {}
@@ -14,6 +13,7 @@ mappo:
   minibatch_size: 1024
   lr: 3.0e-4
   init_log_std: -1.0
+  discount_per_schedule_step: false
   gamma: 0.99
   gae_lambda: 0.95
   clip_eps: 0.10
@@ -27,4 +27,4 @@ run:
   eval_seed: 12345
   gif: true
   gif_frames: 40
-  max_wall_s: 3600
+  max_wall_s: 3450
