@@ -17,11 +17,12 @@
 #                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
 #                              BUDGET s each (three processes share the GPU, so the budget may stop them first)
 #   bench/gpu_suite.sh sweep   learning per env step of variants of the CPU main job's config (2 seeds x 64 envs,
-#                              STEPS env steps per seed each, default what the CPU trains in its 8 minutes;
-#                              bench/sweep.py, BUDGET s in all)
+#                              STEPS env steps per seed each, default about what the CPU trains in its 7 minutes
+#                              on a fast day; bench/sweep.py, BUDGET s in all)
 #   bench/gpu_suite.sh psweep  the same as sweep with each variant a separate process, PAR (4) at a time on the one GPU
-#                              (the CPU-shaped runs leave most of the GPU idle), every process stopped when BUDGET s
-#                              have passed since the first started; JSON and log per variant ($OUT/psweep_I.*)
+#                              (the CPU-shaped runs leave most of the GPU idle), each with a GPU memory share of
+#                              0.9 / PAR; a variant still training 120 s before BUDGET s have passed since the
+#                              first started stops there and is evaluated; JSON and log per variant ($OUT/psweep_I.*)
 #   bench/gpu_suite.sh scheduler  TA-MAPPO with the greedy rule and with the learned scheduler at equal env steps
 #                              (tamarl_jax/configs/train_simple_gpu.yaml, STEPS env steps per seed each; bench/sweep.py)
 # Results go to $OUT (default ./gpu_out): JSON and log per benchmark; metrics.csv,
@@ -77,8 +78,10 @@ safety)
 learn)
   BUDGET=${BUDGET:-230}
   for algo in ta_mappo mappo; do
+    rm -rf "/tmp/learn_$algo"
     "$PY" -m tamarl_jax.cli train --config simple_gpu --algo $algo --time-budget "$BUDGET" \
       --out "/tmp/learn_$algo" > "/tmp/learn_$algo.log" 2>&1
+    echo "$algo: exit $?"
     grep -E "^training|^update [0-9]+0/|eval:|^final|^  [a-zC]|^stopping" "/tmp/learn_$algo.log" | tail -22
     for f in metrics.csv evals.csv results.json; do cp "/tmp/learn_$algo/$f" "$OUT/${algo}_$f" 2>/dev/null; done
   done
@@ -86,14 +89,17 @@ learn)
   ;;
 complex)
   BUDGET=${BUDGET:-540}
+  rm -rf /tmp/complex
   "$PY" -m tamarl_jax.cli train --config complex_gpu --time-budget "$BUDGET" --no-progress \
     --out /tmp/complex > /tmp/complex.log 2>&1
+  echo "complex: exit $?"
   grep -E "^training|^update [0-9]+0/|eval:|^final|^  [a-zC]|^stopping" /tmp/complex.log | tail -30
   for f in metrics.csv evals.csv results.json rollout.gif; do cp "/tmp/complex/$f" "$OUT/complex_$f" 2>/dev/null; done
   cp /tmp/complex.log "$OUT/complex.log"
   ;;
 claim)
   BUDGET=${BUDGET:-250}
+  rm -rf /tmp/claim_ta_mappo /tmp/claim_mappo
   "$PY" -m tamarl_jax.cli train --config medium_gpu --algo ta_mappo --time-budget "$BUDGET" \
     --out /tmp/claim_ta_mappo > /tmp/claim_ta_mappo.log 2>&1
   STEPS=$("$PY" -c "import json; print(json.load(open('/tmp/claim_ta_mappo/results.json'))['env_steps_per_seed'])") \
@@ -144,21 +150,21 @@ long | ablate)
   trap - EXIT INT TERM
   ;;
 sweep)
-  STEPS=${STEPS:-368640}; BUDGET=${BUDGET:-480}
-  VARIANTS=${VARIANTS:-"base;init_log_std=-1;init_log_std=-1,lr=1e-3;init_log_std=-1,lr=1e-3,lr_schedule=linear;init_log_std=-1,epochs=8;init_log_std=-1,minibatch_size=512;init_log_std=-1,clip_eps=0.2;init_log_std=-1.5;init_log_std=-1,hidden=[64,64]"}
+  STEPS=${STEPS:-327680}; BUDGET=${BUDGET:-480}
+  VARIANTS=${VARIANTS:-"base;init_log_std=-0.5;discount_per_schedule_step=true;init_log_std=-0.5,discount_per_schedule_step=true;lr=1e-3;clip_eps=0.2;epochs=8;ent_coef=0.003;gae_lambda=0.9"}
   sweep sweep simple 60
   ;;
 psweep)
-  STEPS=${STEPS:-368640}; BUDGET=${BUDGET:-570}; PAR=${PAR:-4}; CONFIG=${CONFIG:-simple}
-  VARIANTS=${VARIANTS:-"base;init_log_std=-1;init_log_std=-1,lr=1e-3;init_log_std=-1,clip_eps=0.2"}
-  export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.18} OUT STEPS BUDGET CONFIG PY
+  STEPS=${STEPS:-327680}; BUDGET=${BUDGET:-570}; PAR=${PAR:-4}; CONFIG=${CONFIG:-simple}
+  VARIANTS=${VARIANTS:-"base;init_log_std=-0.5;discount_per_schedule_step=true;init_log_std=-0.5,discount_per_schedule_step=true;lr=1e-3;clip_eps=0.2;epochs=8;ent_coef=0.003;gae_lambda=0.9"}
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-$(awk "BEGIN {print 0.9 / $PAR}")} OUT STEPS BUDGET CONFIG PY
   export PSWEEP_START=$(date +%s)
   echo "$VARIANTS" | tr ';' '\n' | awk '{print NR-1 "\t" $0}' > "$OUT/psweep_variants.tsv"
   xargs -P "$PAR" -d '\n' -n 1 bash -c '
     i=${1%%$(printf "\t")*}; v=${1#*$(printf "\t")}
-    left=$((BUDGET - $(date +%s) + PSWEEP_START)); [ "$left" -gt 30 ] || { echo "variant $i ($v): no time left"; exit 0; }
-    timeout "$left" "$PY" bench/sweep.py --config "$CONFIG" --steps "$STEPS" --eval-every 60 --variants "$v" \
-      --out "$OUT/psweep_$i.json" > "$OUT/psweep_$i.log" 2>&1
+    left=$((BUDGET - $(date +%s) + PSWEEP_START)); [ "$left" -gt 240 ] || { echo "variant $i ($v): no time left"; exit 0; }
+    timeout -k 30 "$left" "$PY" bench/sweep.py --config "$CONFIG" --steps "$STEPS" --eval-every 60 --variants "$v" \
+      --max-wall-s "$((left - 120))" --out "$OUT/psweep_$i.json" > "$OUT/psweep_$i.log" 2>&1
     echo "variant $i ($v): exit $?"; grep -E "updates,|completion det" "$OUT/psweep_$i.log" | tail -8 | cut -c1-300' _ \
     < "$OUT/psweep_variants.tsv"
   ;;

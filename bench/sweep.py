@@ -112,6 +112,9 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=400_000, help="env steps per seed of every variant")
     ap.add_argument("--eval-every", type=int, default=50, help="updates between evaluations (0: the final one only)")
     ap.add_argument("--seeds", type=int, default=0, help="seeds trained together (0: the config's)")
+    ap.add_argument("--max-wall-s", type=float, default=0.0,
+                    help="wall budget of each variant, compile included (0: none); a variant it stops is "
+                         "evaluated where it stopped and reported with the env steps it reached")
     ap.add_argument("--out", help="write results JSON here")
     ap.add_argument("--csv", help="write one row per variant and evaluation here")
     args = ap.parse_args(argv)
@@ -124,11 +127,11 @@ def main(argv=None) -> None:
         per_update = mcfg.num_envs * mcfg.rollout_len
         updates = -(-args.steps // per_update)
         mcfg = dataclasses.replace(mcfg, num_updates=updates)
-        rcfg = dataclasses.replace(rcfg, eval_every=args.eval_every, gif=False, max_wall_s=0.0,
+        rcfg = dataclasses.replace(rcfg, eval_every=args.eval_every, gif=False, max_wall_s=args.max_wall_s,
                                    seeds=args.seeds or rcfg.seeds)
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="sweep-") as out:
-            run_training(mcfg, rcfg, out, log=lambda s: None)
+            res = run_training(mcfg, rcfg, out, log=lambda s: None)
             with open(os.path.join(out, "evals.csv")) as f:
                 evals = list(csv.DictReader(f))
         wall = time.perf_counter() - t0
@@ -148,8 +151,10 @@ def main(argv=None) -> None:
                           "backup_det": opt("backup_rate"),
                           "completion_det_seeds": " ".join(f"{float(e['completion_rate']):.1f}" for e in es)})
         rows.extend(curve)
-        runs.append({"variant": name, "updates": updates, "wall_s": wall, "final": curve[-1]})
-        print(f"{name}: {updates} updates, {wall:.0f} s in all ({rcfg.seeds * updates * per_update / wall:,.0f} env "
+        done = int(res.get("updates", updates))
+        stopped = f" (stopped by --max-wall-s after {done} of {updates})" if done < updates else ""
+        runs.append({"variant": name, "updates": done, "planned_updates": updates, "wall_s": wall, "final": curve[-1]})
+        print(f"{name}: {done} updates{stopped}, {wall:.0f} s in all ({rcfg.seeds * done * per_update / wall:,.0f} env "
               f"steps/s with evaluations and compile)", flush=True)
         for c in curve:
             print(f"  update {c['update']:5d} ({c['env_steps_per_seed']:>9,} env steps/seed): completion det "

@@ -22,8 +22,9 @@ TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 # trained one). The trained policies' completion depends on the compiled program's rounding
 # (training amplifies it), so the test takes the mean of the deterministic and stochastic
 # policies. Measured (2-core CPU, JAX 0.10.2, another job sharing the cores), deterministic /
-# stochastic: 43.8 / 20.8 % after 30 updates, 47.9 / 33.3 % after 50; with clip 0.1, 35.4 /
-# 52.1 % after 100 updates. The mean is 0 with no learning (lr 1e-12: 0 / 0 % after 40 updates).
+# stochastic: 43.8 / 20.8 % after 30 updates, 43.8 / 39.6 % after 40 (alone on the cores), 47.9 /
+# 33.3 % after 50; with clip 0.1, 35.4 / 52.1 % after 100 updates. The mean is 0 with no learning
+# (lr 1e-12: 0 / 0 % after 40 updates).
 UPDATES = 40  # 20,480 env steps
 # The suite compiles at LLVM optimisation level 0 (tests/conftest.py), which compiles these two
 # programs no faster but runs them about 4.5 times slower (the tiny env's step: 386 against
