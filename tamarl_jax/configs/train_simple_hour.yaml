@@ -19,6 +19,10 @@ mappo:
   clip_eps: 0.10
   ent_coef: 0.0
   hidden: [128, 128]
+# the safety layer is off; its monitor pass is skipped in the evaluations, as in train_simple.yaml
+# (an evaluation with it took about 5 of the hour's minutes, compile included; it changes no
+# metric but the intervention rate it adds, docs/safety.md)
+safety: {eval_monitor: false}
 run:
   seeds: 3
   chunk_updates: 10

@@ -11,10 +11,12 @@ d(b, e) below the mount, in m.
 
 Settling the table compiles and runs the rod model (about half a minute on a 2-core CPU), once
 per arm model and process. The settled shapes are also kept on disk, in ``TAMARL_CACHE_DIR``
-(default ``~/.cache/tamarl_jax``; an empty value turns the disk cache off), under a key of the
-arm model, the settling time, the command grid, the float width, the JAX version and the source
-of the rod model and of this module, so a change to any of them computes the table afresh. A
-file is written whole and renamed into place; one that cannot be read is recomputed.
+(default ``$XDG_CACHE_HOME/tamarl_jax`` or ``~/.cache/tamarl_jax``; an empty value turns the disk
+cache off), under a key of the arm model, the settling time, the command grid, the float width,
+the backend, the JAX and jaxlib versions, ``XLA_FLAGS`` and the source of the rod model and of
+this module, so a change to any of them computes the table afresh. A file is written whole and
+renamed into place; one that cannot be read, or holds a table of the wrong shape, is
+recomputed and replaced.
 """
 
 from __future__ import annotations
@@ -25,9 +27,12 @@ import hashlib
 import os
 import pathlib
 import tempfile
+import warnings
+import zipfile
 
 import jax
 import jax.numpy as jnp
+import jaxlib
 import numpy as np
 from flax import struct
 
@@ -77,17 +82,26 @@ def reach_table(p: P.RodParams, settle_s: float = 4.0) -> ReachTable:
 
 def cache_dir() -> pathlib.Path | None:
     """The reach tables' disk cache: ``TAMARL_CACHE_DIR``, default ``~/.cache/tamarl_jax``; None
-    when the variable is set to an empty string."""
+    when the variable is set to an empty string. Without the variable: ``$XDG_CACHE_HOME/tamarl_jax``
+    where that is set, else ``~/.cache/tamarl_jax``, and None where no home directory is known."""
     d = os.environ.get("TAMARL_CACHE_DIR")
     if d is None:
-        d = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "tamarl_jax")
+        root = os.environ.get("XDG_CACHE_HOME")
+        if not root:
+            home = os.path.expanduser("~")
+            if home == "~":
+                return None
+            root = os.path.join(home, ".cache")
+        d = os.path.join(root, "tamarl_jax")
     return pathlib.Path(d) if d else None
 
 
 def _cache_key(q: P.RodParams, settle_s: float) -> str:
     """Digest of everything the settled shapes depend on (see the module docstring)."""
     h = hashlib.sha256()
-    h.update(repr((q, float(settle_s), BENDS, EXTENSIONS, bool(jax.config.jax_enable_x64), jax.__version__)).encode())
+    # the compiled settle's rounding depends on the backend, the compiler and its flags
+    compiler = (jax.default_backend(), jax.__version__, jaxlib.__version__, os.environ.get("XLA_FLAGS", ""))
+    h.update(repr((q, float(settle_s), BENDS, EXTENSIONS, bool(jax.config.jax_enable_x64), compiler)).encode())
     sources = sorted(pathlib.Path(P.__file__).parent.glob("*.py")) + [pathlib.Path(__file__)]
     for f in sources:
         h.update(f.name.encode())
@@ -96,24 +110,41 @@ def _cache_key(q: P.RodParams, settle_s: float) -> str:
 
 
 def _load(path: pathlib.Path) -> np.ndarray | None:
+    """The shapes stored at ``path``, or None for a file that is not a whole, readable table."""
     try:
         with np.load(path) as f:
             return np.array(f["shapes"])
-    except (OSError, KeyError, ValueError, EOFError):
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
         return None
 
 
+_WARNED = []
+
+
 def _store(path: pathlib.Path, shapes: np.ndarray) -> None:
-    """Write ``shapes`` to ``path`` atomically (a temporary file renamed into place); a cache that
-    cannot be written is left alone (the table is recomputed next time)."""
+    """Write ``shapes`` to ``path`` atomically (a temporary file renamed into place, mode 0644). A
+    cache that cannot be written costs only the next process's settle: it is reported once per
+    process as a warning and otherwise left alone."""
+    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
             np.savez(f, shapes=shapes)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
-    except OSError:
-        pass
+        tmp = None
+    except OSError as e:
+        if not _WARNED:
+            _WARNED.append(path.parent)
+            warnings.warn(f"reach-table cache {path.parent} could not be written ({e}); set TAMARL_CACHE_DIR to a "
+                          "writable directory, or to an empty value to turn the cache off", stacklevel=3)
+    finally:
+        if tmp is not None:
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
 
 
 @functools.lru_cache(maxsize=None)
