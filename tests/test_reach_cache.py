@@ -123,6 +123,18 @@ def test_an_unwritable_cache_warns_once_and_still_gives_the_table(tmp_path, monk
         reach._single_arm_table.cache_clear()
 
 
+def test_a_write_that_fails_part_way_leaves_no_partial_file(cache, monkeypatch):
+    def refuse(src, dst):
+        raise OSError("rename refused")
+
+    monkeypatch.setattr(reach, "_settle_shapes", _stand_in)
+    monkeypatch.setattr(reach, "_WARNED", [])
+    monkeypatch.setattr(reach.os, "replace", refuse)
+    with pytest.warns(UserWarning, match="rename refused"):
+        reach.reach_table(P.RodParams(n_arms=1), SETTLE_S)
+    assert not any(cache.iterdir())
+
+
 def test_an_empty_cache_dir_turns_the_cache_off(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a cache falling through to a relative path would land here
     monkeypatch.setenv("TAMARL_CACHE_DIR", "")

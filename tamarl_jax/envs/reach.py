@@ -21,6 +21,7 @@ recomputed and replaced.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -140,11 +141,9 @@ def _store(path: pathlib.Path, shapes: np.ndarray) -> None:
             warnings.warn(f"reach-table cache {path.parent} could not be written ({e}); set TAMARL_CACHE_DIR to a "
                           "writable directory, or to an empty value to turn the cache off", stacklevel=3)
     finally:
-        if tmp is not None:
-            try:
+        if tmp is not None:  # the write failed part-way: drop the partial file if it is still there
+            with contextlib.suppress(OSError):
                 os.remove(tmp)
-            except OSError:
-                pass
 
 
 @functools.lru_cache(maxsize=None)
