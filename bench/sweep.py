@@ -124,7 +124,7 @@ def main(argv=None) -> None:
     rows, runs = [], []
     for text in [v for v in args.variants.split(";") if v.strip()]:
         name, mcfg, rcfg = parse_variant(text, mcfg0, rcfg0, args.config)
-        per_update = mcfg.num_envs * mcfg.rollout_len
+        per_update = mcfg.env_steps_per_update
         updates = -(-args.steps // per_update)
         mcfg = dataclasses.replace(mcfg, num_updates=updates)
         rcfg = dataclasses.replace(rcfg, eval_every=args.eval_every, gif=False, max_wall_s=args.max_wall_s,

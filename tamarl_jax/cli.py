@@ -15,6 +15,20 @@ BASELINES = ("reach", "no_cross", "shape_check")  # envs.scripted.BASELINES, rep
 SAFETY_MODES = ("off", "monitor", "active")  # safety.MODES, likewise
 
 
+def _positive_or_auto(name):
+    ints = _positive(name)
+
+    def parse(text):
+        if text == "auto":
+            return text
+        try:
+            return ints(text)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer or 'auto', got {text!r}") from None
+
+    return parse
+
+
 def _positive(name):
     def parse(text):
         try:
@@ -50,9 +64,10 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--safety", choices=SAFETY_MODES,
                    help="override the config's safety-layer mode: off, monitor (record what the layer would "
                         "change) or active (execute the projected action)")
-    t.add_argument("--devices", type=_positive("--devices"),
+    t.add_argument("--devices", type=_positive_or_auto("--devices"),
                    help="devices to split the environment batch over (sets run.devices; num_envs must be a "
-                        "multiple): one model trained on all of them, gradients averaged over the whole batch")
+                        "multiple): one model trained on all of them, gradients averaged over the whole batch; "
+                        "'auto': all devices, on a CPU one per core")
     e = sub.add_parser("eval", help="evaluate the latest checkpoint of a run, or a scripted baseline, on the fixed evaluation layouts")
     who = e.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", help="run directory, its checkpoints/ folder, or one step folder (checkpoints/80)")
@@ -102,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
                     raise TrainConfigError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")
                 rcfg = dataclasses.replace(rcfg, max_wall_s=args.time_budget).validate()
             if args.steps is not None:
-                per = mcfg.num_envs * mcfg.rollout_len
+                per = mcfg.env_steps_per_update
                 mcfg = dataclasses.replace(mcfg, num_updates=max(1, math.ceil(args.steps / per))).validate()
             run_training(mcfg, rcfg, args.out, resume=args.resume, force=args.force, log=lambda s: print(s, flush=True),
                          progress_bar=not args.no_progress and sys.stdout.isatty())

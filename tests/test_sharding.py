@@ -96,3 +96,30 @@ def test_device_counts_are_validated():
     n = len(jax.devices())
     with pytest.raises(DeviceError, match=rf"run.devices must be an integer in \[1, {n}\]"):
         make_mesh(n + 1, 8 * (n + 1))
+
+
+def test_auto_devices_are_one_host_device_per_core_reduced_to_divide_the_batch(monkeypatch):
+    """run.devices "auto": before JAX starts, one CPU device per core is requested (in a fresh
+    process), not once the backends run; the count used is the largest that divides num_envs."""
+    script = textwrap.dedent('''
+        from tamarl_jax.train.sharding import cpu_cores, request_host_devices
+        assert request_host_devices()
+        import jax
+        assert len(jax.devices("cpu")) == cpu_cores(), (jax.devices(), cpu_cores())
+        assert not request_host_devices()  # the backends run now
+        print("ok")
+    ''')
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-3000:] + r.stderr[-3000:]
+
+    import jax
+
+    from tamarl_jax.train import sharding
+
+    monkeypatch.setattr(jax, "devices", lambda *a: ["d0", "d1", "d2", "d3"])
+    assert [sharding.resolve_devices("auto", e) for e in (8, 6, 7, 64)] == [4, 3, 1, 4]
+    assert sharding.resolve_devices(2, 8) == 2
+    RunConfig(devices="auto").validate()
+    with pytest.raises(TrainConfigError, match='run.devices must be an integer >= 1 or "auto"'):
+        RunConfig(devices="all").validate()

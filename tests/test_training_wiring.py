@@ -1,7 +1,8 @@
 """The training loop's wiring, on a scripted stub environment whose statuses, rewards and episode
 ends the test chooses: the per-step discount (eq. 28 for TA-MAPPO, the fixed gamma for MAPPO),
-truncation bootstrapping on truncated steps only, GAE cut at terminal steps, and the clipped
-PPO objective against hand-computed values."""
+truncation bootstrapping on truncated steps only, GAE cut at terminal steps, the clipped
+PPO objective against hand-computed values, and actions held over ``action_repeat`` control
+steps in training and in evaluation."""
 
 import dataclasses
 
@@ -233,3 +234,89 @@ def test_risk_head_learns_on_the_next_states_status_weighted_by_lambda_topo():
     without = dataclasses.replace(cfg, risk_head_coef=1e-12)
     total0, _ = M.ppo_loss(params, without, actor, critic, ValueNorm.init(0.999), batch)
     np.testing.assert_allclose(float(total - total0), 0.02 * ce, rtol=1e-4)
+
+
+class _ActionStub(StubEnv):
+    """StubEnv whose arm 0 is rewarded its executed action (arm 1 keeps 10 t), so a transition's
+    reward shows which actions ran in it."""
+
+    def step(self, state, action):
+        s = super().step(state, action)
+        reward = s.info["arm_rewards"].at[0].set(action[0, 0])
+        return s.replace(info={**s.info, "arm_rewards": reward})
+
+
+def test_action_repeat_holds_the_action_and_sums_the_discounted_rewards_of_its_control_steps():
+    """action_repeat 2 on the stub (episodes of 5 steps, so each third transition ends after its
+    first control step): transitions start at t = 0, 2, 4 of every episode; arm 0's reward is
+    a + g(t) a and arm 1's 10 (t + 1) + g(t) 10 (t + 2) for a held action a = tanh(u), with
+    eq. 28's g of the step's state; the transition's discount is g(t) g(t + 1); the last one
+    stops at the episode's end (reward of its one live step, its discount alone, done), the
+    held-over step discarded; env_steps counts control steps."""
+    cfg = M.MAPPOConfig.for_algo("ta_mappo", num_envs=2, rollout_len=6, minibatch_size=12, hidden=(8,), reset_pool=3,
+                                 action_repeat=2)
+    assert cfg.env_steps_per_update == 24
+    tr = M.make_train(cfg, env=_ActionStub(truncate=False))
+    ts = tr.init(jax.random.PRNGKey(0))
+    traj = jax.jit(tr.collect)(ts)[0]
+    g = np.array([0.99, 0.95, 0.90])[STATUS]  # eq. 28's discount of the state at step t
+    t0 = np.tile([0, 2, 4], 2)  # each transition's first control step
+    last = t0 == 4
+    a = np.tanh(np.asarray(traj.u)[:, :, 0, 0])  # (T, E) arm 0's held action
+    gamma, reward = np.asarray(traj.gamma), np.asarray(traj.reward)
+    np.testing.assert_allclose(gamma, np.where(last, g[t0], g[t0] * g[np.minimum(t0 + 1, 5)])[:, None].repeat(2, 1),
+                               rtol=1e-6)
+    np.testing.assert_allclose(reward[..., 0], np.where(last[:, None], a, a + g[t0][:, None] * a), rtol=1e-5, atol=1e-6)
+    arm1 = np.where(last, 10 * (t0 + 1.0), 10 * (t0 + 1.0) + g[t0] * 10 * (t0 + 2.0))
+    np.testing.assert_allclose(reward[..., 1], arm1[:, None].repeat(2, 1), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(traj.done), last[:, None].repeat(2, 1).astype(np.float32))
+    np.testing.assert_array_equal(np.asarray(traj.status), STATUS[t0][:, None].repeat(2, 1))
+    _, m = jax.jit(lambda s: tr.train_chunk(s, 1))(ts)
+    assert int(np.asarray(m["env_steps"])[0]) == 24
+
+
+def test_action_repeat_is_validated_and_refused_with_the_learned_scheduler():
+    with pytest.raises(M.ConfigError, match=r"mappo.action_repeat must be an integer in \[1, 64\]"):
+        M.MAPPOConfig(action_repeat=0).validate()
+    from tamarl_jax.algos.scheduler import SchedulerConfig
+
+    with pytest.raises(M.ConfigError, match="mappo.action_repeat must be 1 with the learned scheduler"):
+        M.MAPPOConfig(action_repeat=4, scheduler=SchedulerConfig(mode="learned")).validate()
+
+
+class _EvalStub:
+    """One arm, 1-D actions, for the evaluation loop: the episode ends at t = 7 (of a 10-step
+    scan), every step's local reward term r_local is the executed action, the other terms 0."""
+
+    n_arms, action_size, max_episode_steps = 1, 1, 10
+    cfg = type("Cfg", (), {"reward": type("W", (), dict(local=1.0, process_bonus=0.0, precision=0.0, safety=0.0,
+                                                          collab=0.0, topo_local=0.0))()})()
+
+    def _state(self, t, r):
+        from tamarl_jax.train.evaluate import EVAL_KEYS
+
+        metrics = {k: jnp.zeros(()) for k in EVAL_KEYS}
+        metrics.update({f"r_{k}": jnp.zeros(()) for k in ("process_bonus", "precision", "safety", "collab",
+                                                          "topo_local")}, r_local=r)
+        return State(pipeline_state=_PS(t=t, key=jax.random.PRNGKey(0), topo=_Topo(status=jnp.zeros((), jnp.int32))),
+                     obs=jnp.zeros((1, 1)), reward=jnp.zeros(()), done=(t >= 7).astype(jnp.float32), metrics=metrics,
+                     info={})
+
+    def reset_to(self, layout, key):
+        return self._state(jnp.zeros((), jnp.int32), jnp.zeros(()))
+
+    def step(self, state, action):
+        return self._state(state.pipeline_state.t + 1, action[0, 0])
+
+
+@pytest.mark.parametrize("hold, expect", [(1, sum(range(7))), (3, 0 + 0 + 0 + 3 + 3 + 3 + 6)])
+def test_evaluation_holds_the_action_of_a_policy_trained_with_action_repeat(hold, expect):
+    """The evaluation loop asks the policy at every step and, with ``hold`` k, executes its answer
+    at t = 0, k, 2k, ... and holds it in between: a policy answering its state's t earns
+    0 + 1 + ... + 6 over the 7-step episode without holding, and 0 + 0 + 0 + 3 + 3 + 3 + 6 with
+    hold 3 (its steps after the episode's end are not counted)."""
+    from tamarl_jax.train.evaluate import _episode_fn
+
+    act = lambda params, s: jnp.full((1, 1), s.pipeline_state.t, jnp.float32)
+    final, _ = jax.jit(lambda: _episode_fn(_EvalStub(), act, None, None, hold=hold)(None, None, None))()
+    assert float(final["reward_local"]) == expect

@@ -67,7 +67,13 @@ class MAPPOConfig:
 
     scenario / env_overrides: the environment (``make_env(scenario, **env_overrides)``); the
     topology switches below override ``env_overrides["topology"]``. num_envs: parallel envs per
-    seed. rollout_len: env steps per update. num_updates: updates of ``train``. epochs: PPO
+    seed. rollout_len: transitions per environment and update, each of ``action_repeat`` control
+    steps (the env steps counted in ``env_steps``: rollout_len * action_repeat per environment
+    and update, ``env_steps_per_update`` per seed). action_repeat: control steps over which each
+    policy action is held (brax's action_repeat): the policy decides at every action_repeat-th
+    control step, a transition's reward is the discounted sum of its control steps' rewards and
+    its discount the product of theirs, the action filter and the safety layer still act at every
+    control step, and evaluation holds the action the same way. num_updates: updates of ``train``. epochs: PPO
     passes per update. minibatch_size: agent-transitions per minibatch (must divide
     rollout_len * num_envs * n_arms). vf_coef / ent_coef: value and entropy loss weights.
     value_clip: clip range of the value update in normalised units (0 disables). max_grad_norm:
@@ -141,6 +147,7 @@ class MAPPOConfig:
     lr_schedule: str = "constant"
     discount_per_schedule_step: bool = True
     time_limit: str = "terminal"
+    action_repeat: int = 1
     reset_pool: int = 1
     safety: SafetyConfig = SafetyConfig()
     risk_head_coef: float = 0.0
@@ -183,6 +190,9 @@ class MAPPOConfig:
                   "dynamic_concurrency"):
             need(isinstance(getattr(self, f), bool), f, "true or false")
         need(is_int(self.reset_pool) and 0 <= self.reset_pool <= 64, "reset_pool", "an integer in [0, 64]")
+        need(is_int(self.action_repeat) and 1 <= self.action_repeat <= 64, "action_repeat", "an integer in [1, 64]")
+        need(self.action_repeat == 1 or not self.scheduler.learned, "action_repeat",
+             "1 with the learned scheduler (its decisions and discounts are per control step of the rollout)")
         for f in ("num_envs", "rollout_len", "num_updates", "epochs", "minibatch_size"):
             need(is_int(getattr(self, f)) and getattr(self, f) >= 1, f, "an integer >= 1")
         need(is_num(self.lr) and self.lr > 0, "lr", "> 0")
@@ -207,6 +217,11 @@ class MAPPOConfig:
         need(is_num(self.ls_backtrack) and 0 < self.ls_backtrack < 1, "ls_backtrack", "in (0, 1)")
         need(is_num(self.ls_accept_ratio) and 0 <= self.ls_accept_ratio < 1, "ls_accept_ratio", "in [0, 1)")
         return self
+
+    @property
+    def env_steps_per_update(self) -> int:
+        """Control steps of one seed's environments per update: num_envs * rollout_len * action_repeat."""
+        return self.num_envs * self.rollout_len * self.action_repeat
 
     def check_batch(self, n_arms: int) -> int:
         """Number of minibatches per epoch; raises when minibatch_size does not divide the batch."""
@@ -249,7 +264,7 @@ class Transition:
     obs (E, N, O), global_state (E, G), u (E, N, A) pre-squash action, log_prob (E, N), value
     (E, N) denormalised V(s_t), value_raw (E, N) the critic's normalised output behind it (the
     centre of the value clip), reward (E, N) with non-finite entries replaced by 0, done (E,),
-    gamma (E,) discount of the step, bootstrap (E, N) gamma * V(final pre-reset state) on
+    gamma (E,) discount of the transition (of its ``action_repeat`` control steps), bootstrap (E, N) gamma * V(final pre-reset state) on
     truncated steps (else 0; 0 where non-finite; such steps, from a NaN physics step, are counted
     in the ``nonfinite_steps`` metric), status (E,) topology status of s_t, next_status (E,) that
     of s_t+1 (the final, pre-reset state where the episode ended). With the learned scheduler,
@@ -541,6 +556,18 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
                           env_state=es, key=key, update=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
                           sched=sched_state)
 
+    def execute(act, s):
+        """The action executed on ``s`` for the policy's squashed proposal ``act``: the action
+        filter hook, then the safety layer (and its info; None without one)."""
+        if hooks.action_filter is not None:
+            act = hooks.action_filter(act, s)
+        if safety_layer is not None:
+            return safety_layer(act, s.pipeline_state)
+        return act, None
+
+    def discount(s):
+        return step_discount(cfg, s.pipeline_state.topo.status, topo_cfg, control_steps)
+
     def rollout_step(carry, _):
         params, vn, s, key, pool, pool_index = carry
         key, k = jax.random.split(key)
@@ -551,18 +578,13 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
                 params[SCHEDULER_KEY], gs_norm(params), s, jax.random.split(k_s, cfg.num_envs))
         mean, log_std = policy(params["actor"], inputs(params, s.obs)[0])
         u, act, logp = nets.sample_squashed(k, mean, log_std)
-        if hooks.action_filter is not None:
-            act = hooks.action_filter(act, s)
-        if safety_layer is not None:
-            act, sinfo = safety_layer(act, s.pipeline_state)
         gs = s.info["global_state"]
         v_raw = raw_values(params, gs, s.obs)
         v = vn.denormalize(v_raw)
         status = s.pipeline_state.topo.status
-        gamma = step_discount(cfg, status, topo_cfg, control_steps)
-        s2, (final_gs, final_obs, next_status), pool_index = envs.step(s, act, pool, pool_index)
+        s2, (final_gs, final_obs, next_status), pool_index, reward, gamma, sinfo = envs.step_held(
+            s, act, pool, pool_index, cfg.action_repeat, execute, discount)
         boot = truncation_bootstrap(cfg, gamma, s2.info["truncated"], values(params, vn, final_gs, final_obs))
-        reward = s2.info["arm_rewards"]
         bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
         boot = jnp.where(jnp.isfinite(boot), boot, 0.0)
@@ -574,7 +596,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
                         done=s2.done, gamma=gamma, bootstrap=boot, status=status, next_status=next_status,
                         sched=rec, sched_reward=s_rew)
-        ep = step_record(s2, reward, bad, sinfo if safety_layer is not None else None, sched is not None)
+        ep = step_record(s2, reward, bad, sinfo, sched is not None)
         return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
     bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))
@@ -627,7 +649,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
             params = {**params, STATS_KEY: {"obs": st["obs"].update(traj.obs),
                                             "global_state": st["global_state"].update(traj.global_state)}}
         metrics = reduce_records(ep, cfg.reset_pool, pool_index)
-        steps = ts.env_steps + t * e
+        steps = ts.env_steps + t * e * cfg.action_repeat
         metrics.update(info, env_steps=steps, update=ts.update + 1,
                        value_mean=vn.stats()[0], value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]))
         ts = ts.replace(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,

@@ -151,6 +151,11 @@ class OffPolicyConfig:
         ta = ALGOS[algo][1]
         return OffPolicyConfig(algo=algo, **{**{k: ta for k in TA_SWITCHES}, **fields}).validate()
 
+    @property
+    def env_steps_per_update(self) -> int:
+        """Control steps of one seed's environments per update: num_envs * rollout_len."""
+        return self.num_envs * self.rollout_len
+
     def validate(self) -> "OffPolicyConfig":
         """Self after checking every field; raises ConfigError naming the first bad field."""
         def need(ok, field, allowed):

@@ -80,6 +80,47 @@ class EnvBatch:
         s2, pool_index = self.auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
         return s2, final, pool_index
 
+    def step_held(self, s, act, pool, pool_index, repeat: int, execute, discount):
+        """One transition of the batch: ``repeat`` control steps under the held proposal ``act``
+        (E, N, A), then the auto-reset (from ``pool`` when given). Every control step executes
+        ``execute(act, state) -> (action, safety info or None)`` on its own state, so an action
+        filter or the safety layer acts at every control step. An environment whose episode
+        ends within the repeat is held at its final state for the remaining steps (their
+        results are discarded) and reset once, after the last.
+
+        Returns (state after the reset, the pre-reset (global states, observations, topology
+        statuses), the new pool index, reward (E, N): the arm rewards r_i of the live control
+        steps i summed as sum_i (prod_{l<i} g_l) r_i, discount (E,): prod_i g_i over the live
+        steps, with g_i = ``discount(state_i)`` (the per-control-step discount of the state the
+        step starts from), the safety infos stacked over the ``repeat`` steps or None). With
+        ``repeat`` 1 this is ``step`` with the step's ``arm_rewards`` and ``discount(s)``."""
+        em = s.info["episode_metrics"]
+        a, info = execute(act, s)
+        disc = discount(s)
+        nxt = self.venv.step(s, a)
+        reward = nxt.info["arm_rewards"]
+        if repeat > 1:
+            def inner(carry, _):
+                cur, reward, disc = carry
+                live = cur.done == 0
+                a, info = execute(act, cur)
+                g = discount(cur)
+                new = self.venv.step(cur, a)
+                keep = lambda x, old: jnp.where(jnp.reshape(live, live.shape + (1,) * (x.ndim - live.ndim)), x, old)
+                reward = reward + jnp.where(live[:, None], disc[:, None] * new.info["arm_rewards"], 0.0)
+                return (jax.tree.map(keep, new, cur), reward, jnp.where(live, disc * g, disc)), info
+
+            (nxt, reward, disc), infos = jax.lax.scan(inner, (nxt, reward, disc), None, repeat - 1)
+            if info is not None:
+                info = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest]), info, infos)
+        elif info is not None:
+            info = jax.tree.map(lambda x: x[None], info)
+        final = (nxt.info["global_state"], nxt.obs, nxt.pipeline_state.topo.status)
+        if pool is None:
+            return self.auto.reset_done(nxt, em), final, pool_index, reward, disc, info
+        s2, pool_index = self.auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
+        return s2, final, pool_index, reward, disc, info
+
 
 def step_record(s2, reward: jax.Array, bad: jax.Array, sinfo=None, scheduler: bool = False) -> dict:
     """The step's contribution to the update's metrics: sums over the envs whose episode ended

@@ -39,7 +39,9 @@ class RunConfig:
     no new chunk starts once it is spent; the run then evaluates, writes its results with the
     number of updates done, and can be continued with ``--resume`` (0 = no budget). devices:
     devices the environment batch is split over (``train.sharding``; mappo.num_envs must be a
-    multiple of it); a run may resume on another device count."""
+    multiple of it; "auto": all of the default backend's devices, on a CPU one host device per
+    core, reduced to the largest count that divides num_envs); a run may resume on another
+    device count."""
 
     seeds: int = 2
     seed: int = 0
@@ -52,7 +54,7 @@ class RunConfig:
     keep_checkpoints: int = 2
     tensorboard: bool = False
     max_wall_s: float = 0.0
-    devices: int = 1
+    devices: int | str = 1
 
     def validate(self) -> "RunConfig":
         for f in dataclasses.fields(self):
@@ -64,6 +66,10 @@ class RunConfig:
             if f.name == "max_wall_s":
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                     raise TrainConfigError(f"run.max_wall_s must be a number of seconds >= 0 (0: no budget), got {v!r}")
+                continue
+            if f.name == "devices":
+                if v != "auto" and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+                    raise TrainConfigError(f"run.devices must be an integer >= 1 or \"auto\", got {v!r}")
                 continue
             lo = 0 if f.name in ("seed", "eval_every", "eval_seed") else 1
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:

@@ -25,9 +25,10 @@ def term_weights(env) -> dict:
 SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safety_qp_fallbacks", "safety_backup")
 
 
-def _episode_fn(env, act, layouts, keys, safety=None, schedule=None):
+def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int = 1):
     """episode(params, layout, key) -> (final metrics, stacked pipeline states) with actions
-    ``act(params, brax_state)``, after ``schedule`` (``(init(state) -> state, decide(params,
+    ``act(params, brax_state)`` taken at every ``hold``-th control step (t % hold == 0) and held
+    in between (a policy trained with ``action_repeat`` = hold), after ``schedule`` (``(init(state) -> state, decide(params,
     state) -> state)``, the learned scheduler; None: the environment's own rule) has assigned
     processes at each decision point, passed through the safety layer of ``safety`` (a
     ``SafetyConfig``; None or mode "off": no layer); see ``make_evaluator``. With a layer the
@@ -51,10 +52,12 @@ def _episode_fn(env, act, layouts, keys, safety=None, schedule=None):
             final.update({k: jnp.zeros((), jnp.float32) for k in SAFETY_SUMS})
 
         def step(carry, _):
-            s, final, seen = carry
+            s, final, seen, held = carry
             if schedule is not None:
                 s = schedule[1](params, s)
             a = act(params, s)
+            if hold > 1:
+                a = jnp.where(s.pipeline_state.t % hold == 0, a, held)
             if layer is not None:
                 a, info = layer(a, s.pipeline_state)
             s2 = env.step(s, a)
@@ -69,12 +72,18 @@ def _episode_fn(env, act, layouts, keys, safety=None, schedule=None):
                 new["safety_agent_steps"] = final["safety_agent_steps"] + live * info.moved.shape[0]
                 new["safety_qp_fallbacks"] = final["safety_qp_fallbacks"] + live * info.fallback.astype(jnp.float32)
                 new["safety_backup"] = final["safety_backup"] + live * jnp.sum(info.backup.astype(jnp.float32))
-            return (s2, new, seen | (s2.done > 0)), s2.pipeline_state
+            return (s2, new, seen | (s2.done > 0), a if hold > 1 else held), s2.pipeline_state
 
-        (_, final, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool)), None, env.max_episode_steps)
+        held = jnp.zeros((env.n_arms, env.action_size), jnp.float32) if hold > 1 else None
+        (_, final, _, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool), held), None, env.max_episode_steps)
         return final, traj
 
     return episode
+
+
+def _hold(trainer) -> int:
+    """Control steps each action of ``trainer``'s policy is held (its config's action_repeat)."""
+    return getattr(trainer.config, "action_repeat", 1)
 
 
 def _policy(trainer):
@@ -109,7 +118,8 @@ def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
     deterministic policy on layout 0, or None without ``with_traj``: that episode is then
     neither compiled nor run a second time). Each episode runs from ``env.reset_to(layout_i)``
     for ``max_episode_steps`` steps, with the mean action tanh(mu) (deterministic) or an action
-    sampled from the policy at every step (stochastic; one program, one batch of 2 n episodes); its
+    sampled from the policy (stochastic), at every step or, for a policy trained with
+    ``action_repeat`` k, at every k-th step and held in between (stochastic; one program, one batch of 2 n episodes); its
     metrics are those of the step where ``done`` first became 1, plus ``reward_<term>``: each
     eq. 26 term's signed, weighted contribution to ``episode_return_eval`` (mean over arms,
     summed over the episode's steps; the contributions add up to it)."""
@@ -117,7 +127,7 @@ def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
     episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety.for_evaluation(),
-                          _schedule(trainer))
+                          _schedule(trainer), _hold(trainer))
 
     # the two policies as 2 n episodes of one vmap (flag per episode): one batch axis, so the
     # program compiles about as fast as a single policy's
@@ -144,7 +154,8 @@ def make_trajectory(trainer, n_episodes: int, seed: int):
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety, _schedule(trainer))
+    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety, _schedule(trainer),
+                          _hold(trainer))
     l0 = jax.tree.map(lambda x: x[0], layouts)
     return jax.jit(lambda params_b: episode((jax.tree.map(lambda x: x[0], params_b), jnp.array(False)), l0, keys[0])[1])
 

@@ -203,6 +203,8 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     (seconds) measures wall time and the ``rcfg.max_wall_s`` budget; ``progress_bar`` draws a
     tqdm bar over updates (for terminals) besides the ``log`` lines."""
     t_call = clock()
+    if rcfg.devices == "auto":
+        shd.request_host_devices()  # before anything starts JAX's backends
     main = shd.is_main_process()  # process 0 logs and writes the files; all take part in checkpoints
     if not main:
         log, progress_bar = (lambda _: None), False
@@ -213,7 +215,8 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     cfg_dict = to_dict(mcfg, rcfg)
     b = build(mcfg)
     keys = seed_keys(rcfg)
-    shardings = b.shardings(keys, rcfg.devices)
+    n_dev = shd.resolve_devices(rcfg.devices, mcfg.num_envs)
+    shardings = b.shardings(keys, n_dev)
     history, evals, wall_before = [], [], 0.0
     step = ckpt.latest_step(ck_dir) if resume else None
     if resume and step is None:
@@ -239,10 +242,12 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     mgr = ckpt.manager(ck_dir, rcfg.keep_checkpoints)
     total = mcfg.num_updates
     done_updates = int(host(state.update)[0])
-    steps_per_update = mcfg.num_envs * mcfg.rollout_len
+    steps_per_update = mcfg.env_steps_per_update
     t0 = clock()
+    repeat = getattr(mcfg, "action_repeat", 1)
+    held = f" (actions held {repeat} control steps)" if repeat > 1 else ""
     log(f"training {mcfg.algo} on {mcfg.scenario}: {rcfg.seeds} seeds x {mcfg.num_envs} envs x {mcfg.rollout_len} "
-        f"steps, {total} updates, env batch split over {rcfg.devices} of {len(jax.devices())} {jax.devices()[0].platform} "
+        f"steps{held}, {total} updates, env batch split over {n_dev} of {len(jax.devices())} {jax.devices()[0].platform} "
         f"device(s)")
     bar = Progress(log, total, done_updates, bar=progress_bar)
     stopped, first = None, None
@@ -311,7 +316,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     files += ["tensorboard/"] if tb is not None else []
     results = {"config": cfg_dict, "updates": done_updates, "updates_planned": total, "stopped_early": stopped,
                "env_steps_per_seed": env_steps,
-               "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()[:rcfg.devices]],
+               "train_wall_s": train_wall, "devices": [str(d) for d in jax.devices()[:n_dev]],
                "processes": jax.process_count(), "jax": jax.__version__,
                "final_eval": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": v}
                               for k, v in summ.items()},

@@ -42,6 +42,41 @@ def make_mesh(n_devices: int, num_envs: int) -> Mesh:
     return Mesh(np.asarray(avail[:n_devices]), (AXIS,))
 
 
+def cpu_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def request_host_devices() -> bool:
+    """Ask JAX for one CPU device per core (``jax_num_cpu_devices``), so that ``run.devices:
+    auto`` on a CPU splits the environment batch over the cores (XLA:CPU runs each device's
+    part of the program on its own thread; one device keeps most of a 2-core CPU idle, as
+    the rod solves are sequential). Only possible before JAX has started its backends; returns
+    whether it was set (False: the backends were running already, or the count was set by the
+    caller, e.g. ``XLA_FLAGS=--xla_force_host_platform_device_count``). Harmless on a GPU
+    machine: the default backend stays the GPU."""
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized() or "xla_force_host_platform_device_count" in os.environ.get(
+            "XLA_FLAGS", "") or jax.config.jax_num_cpu_devices not in (-1, 1):
+        return False
+    jax.config.update("jax_num_cpu_devices", cpu_cores())
+    return True
+
+
+def resolve_devices(requested, num_envs: int) -> int:
+    """The device count of ``run.devices``: an integer as given; "auto" the largest count of
+    the default backend's devices (on a CPU: host devices, see ``request_host_devices``) that
+    divides ``num_envs``."""
+    if requested != "auto":
+        return requested
+    n = len(jax.devices())
+    return max(d for d in range(1, n + 1) if num_envs % d == 0)
+
+
 def state_shardings(like, mesh: Mesh, num_envs: int):
     """Shardings (a pytree of ``NamedSharding`` matching ``like``, a seed-batched TrainState or
     its ``jax.eval_shape``): ``env_state`` arrays with axis 1 of size num_envs split along it,
