@@ -3,7 +3,7 @@
 #   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (time limits sum to ~7 min)
 #   bench/gpu_suite.sh short   the headline case of each benchmark only (time limits sum to ~5 min)
 #   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on tamarl_jax/configs/train_simple_gpu.yaml (BUDGET s each)
-#   bench/gpu_suite.sh complex TA-MAPPO on tamarl_jax/configs/train_complex_gpu.yaml for BUDGET s (default 540)
+#   bench/gpu_suite.sh complex TA-MAPPO on tamarl_jax/configs/train_complex_gpu.yaml (or CONFIG) for BUDGET s (default 540)
 #   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, tamarl_jax/configs/train_medium_gpu.yaml
 #   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, tamarl_jax/configs/train_medium_gpu.yaml, up to STEPS
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
@@ -90,7 +90,7 @@ learn)
 complex)
   BUDGET=${BUDGET:-540}
   rm -rf /tmp/complex
-  "$PY" -m tamarl_jax.cli train --config complex_gpu --time-budget "$BUDGET" --no-progress \
+  "$PY" -m tamarl_jax.cli train --config "${CONFIG:-complex_gpu}" --time-budget "$BUDGET" --no-progress \
     --out /tmp/complex > /tmp/complex.log 2>&1
   echo "complex: exit $?"
   grep -E "^training|^update [0-9]+0/|eval:|^final|^  [a-zC]|^stopping" /tmp/complex.log | tail -30
