@@ -1,5 +1,6 @@
 # One-hour TA-MAPPO run on the simple scenario (with its entanglement pressure) for a 2-core CPU:
-# tamarl_jax/configs/train_simple.yaml (init log std -1, discount per control step) with 3 seeds and
+# tamarl_jax/configs/train_simple.yaml (init log std -1, discount per control step, actions held for a
+# schedule step, one host device per core) with 3 seeds and
 # a wall-clock budget of 57.5 minutes (compile included), so that the run with its final
 # evaluation and GIF stays within an hour (docs/training.md has its curves).
 algo: ta_mappo
@@ -7,10 +8,11 @@ scenario: simple
 env: {}
 mappo:
   num_envs: 64
-  rollout_len: 32
-  num_updates: 5000
+  rollout_len: 8
+  action_repeat: 4
+  num_updates: 20000
   epochs: 4
-  minibatch_size: 1024
+  minibatch_size: 256
   lr: 3.0e-4
   init_log_std: -1.0
   discount_per_schedule_step: false
@@ -26,9 +28,10 @@ safety: {eval_monitor: false}
 run:
   seeds: 3
   chunk_updates: 10
-  eval_every: 100
+  eval_every: 200
   eval_episodes: 16
   eval_seed: 12345
   gif: true
   gif_frames: 40
   max_wall_s: 3450
+  devices: auto
