@@ -39,9 +39,9 @@ class RunConfig:
     no new chunk starts once it is spent; the run then evaluates, writes its results with the
     number of updates done, and can be continued with ``--resume`` (0 = no budget). devices:
     devices the environment batch is split over (``train.sharding``; mappo.num_envs must be a
-    multiple of it; "auto": all of the default backend's devices, on a CPU one host device per
-    core, reduced to the largest count that divides num_envs); a run may resume on another
-    device count."""
+    multiple of it; "auto": for MAPPO and TA-MAPPO all of the default backend's devices, on a
+    CPU one host device per core, reduced to the largest count that divides num_envs, and one
+    device for the other algorithms); a run may resume on another device count."""
 
     seeds: int = 2
     seed: int = 0

@@ -215,7 +215,9 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     cfg_dict = to_dict(mcfg, rcfg)
     b = build(mcfg)
     keys = seed_keys(rcfg)
-    n_dev = shd.resolve_devices(rcfg.devices, mcfg.num_envs)
+    # "auto" splits MAPPO / TA-MAPPO (the sharded path the tests cover); the others run on one device
+    auto_ok = getattr(mcfg, "algo", None) in ("mappo", "ta_mappo")
+    n_dev = shd.resolve_devices(rcfg.devices if rcfg.devices != "auto" or auto_ok else 1, mcfg.num_envs)
     shardings = b.shardings(keys, n_dev)
     history, evals, wall_before = [], [], 0.0
     step = ckpt.latest_step(ck_dir) if resume else None
