@@ -5,7 +5,7 @@ joint transitions per update, learning from the first update on).
 
 For each scenario, algorithm and number of seeds trained together under vmap, compiles one
 chunk of ``--updates`` updates, runs it once to warm up and once timed, and reports env steps
-per second summed over seeds (seeds x num_envs x rollout_len x updates / wall), with the
+per second summed over seeds (seeds x num_envs x rollout_len x action_repeat x updates / wall), with the
 compile time; for the off-policy algorithms also gradient steps per second summed over seeds,
 and each algorithm's env steps/s against MAPPO's measured in the same process where
 ``--algos`` includes mappo. Runs unchanged on CPU or GPU. ``--devices 1,2,4`` splits the environment batch over
@@ -46,7 +46,8 @@ def off_policy_config(scenario: str, algo: str, num_envs: int, rollout_len: int,
 
 
 def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: int, updates: int, epochs: int,
-            minibatch: int = 0, devices: int = 1, grad_steps: int = 4, batch_size: int = 128) -> dict:
+            minibatch: int = 0, devices: int = 1, grad_steps: int = 4, batch_size: int = 128,
+            action_repeat: int = 1) -> dict:
     """Figures of one configuration; ``minibatch`` 0 keeps MAPPOConfig's default minibatch size
     (or the whole batch where that does not divide it)."""
     off = algo in OFF_POLICY
@@ -54,7 +55,7 @@ def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: in
         cfg = off_policy_config(scenario, algo, num_envs, rollout_len, updates, grad_steps, batch_size)
     else:
         cfg = MAPPOConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
-                                   num_updates=updates, epochs=epochs)
+                                   num_updates=updates, epochs=epochs, action_repeat=action_repeat)
     tr = make_train(cfg) if not off else None
     n = (tr.env if tr else build(cfg).trainer.env).n_arms
     batch = rollout_len * num_envs * n
@@ -78,10 +79,10 @@ def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: in
     t0 = time.perf_counter()
     state, metrics = jax.block_until_ready(compiled(state))
     wall = time.perf_counter() - t0
-    steps = seeds * num_envs * rollout_len * updates
+    steps = seeds * num_envs * rollout_len * updates * (1 if off else action_repeat)
     loss = metrics["critic_loss"] if off else metrics["loss"]
     return {"scenario": scenario, "algo": algo, "seeds": seeds, "devices": devices, "num_envs": num_envs,
-            "rollout_len": rollout_len,
+            "rollout_len": rollout_len, "action_repeat": None if off else action_repeat,
             "updates": updates, "epochs": None if off else epochs, "n_arms": n,
             "minibatch_size": batch_size if off else cfg.minibatch_size,
             "grad_steps_per_update": grad_steps if off else None,
@@ -100,6 +101,8 @@ def main(argv=None) -> None:
     ap.add_argument("--rollout-len", type=int, default=32)
     ap.add_argument("--updates", type=int, default=2, help="updates per timed chunk")
     ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--action-repeat", type=int, default=1,
+                    help="control steps each action is held (PPO family; env steps count control steps)")
     ap.add_argument("--minibatch-size", type=int, default=0,
                     help="minibatch size (0: MAPPOConfig's default; the simple config uses 1024)")
     ap.add_argument("--grad-steps", type=int, default=4, help="off-policy gradient steps per update")
@@ -118,7 +121,7 @@ def main(argv=None) -> None:
                         print(f"devices {dev}: skipped, JAX sees {len(jax.devices())} device(s)", flush=True)
                         continue
                     r = measure(scenario, algo, seeds, args.num_envs, args.rollout_len, args.updates, args.epochs,
-                                args.minibatch_size, dev, args.grad_steps, args.batch_size)
+                                args.minibatch_size, dev, args.grad_steps, args.batch_size, args.action_repeat)
                     rows.append(r)
                     grad = f"  {r['grad_steps_per_s']:8.1f} grad steps/s" if r["grad_steps_per_s"] else ""
                     print(f"{scenario:8s} {algo:9s} seeds {seeds:3d} devices {dev:2d} envs {args.num_envs:4d} "
