@@ -56,17 +56,27 @@ def test_checkpoint_round_trip_is_exact(tmp_path, short_tiny):
     assert not any(p.name.endswith(".orbax-checkpoint-tmp") for p in (tmp_path / "ck").iterdir())
 
 
-def test_resume_reproduces_uninterrupted_run(tmp_path, short_tiny):
+def test_resume_reproduces_uninterrupted_run(tmp_path, short_tiny, monkeypatch):
     """One run cut by its wall-clock budget at a chunk boundary, then resumed, ends with the same
-    state, metrics and evaluation as the uninterrupted run; resuming with another config fails."""
+    state, metrics and evaluation as the uninterrupted run; resuming with another config fails.
+    The cut run evaluates after its one chunk (eval_every 2) and takes that evaluation as its
+    final one instead of running it twice."""
+    from tamarl_jax.train import runner
+
     mcfg, rcfg = load_config(short_tiny)
     rcfg = dataclasses.replace(rcfg, eval_every=0, gif=False)
     quiet = lambda s: None
     straight = run_training(mcfg, rcfg, str(tmp_path / "a"), log=quiet)
     ticks = iter(range(0, 10**6, 100))
     clock = lambda: float(next(ticks))  # each reading 100 s later: the budget of 250 s allows one chunk
-    budget = dataclasses.replace(rcfg, max_wall_s=250.0)
+    budget = dataclasses.replace(rcfg, max_wall_s=250.0, eval_every=2)
+    calls = []
+    real_eval = runner.run_eval
+    monkeypatch.setattr(runner, "run_eval", lambda *a, **k: calls.append(a[0]) or real_eval(*a, **k))
     cut = run_training(mcfg, budget, str(tmp_path / "c"), log=quiet, clock=clock)
+    monkeypatch.setattr(runner, "run_eval", real_eval)
+    assert len(calls) == 1 and [e["update"] for e in cut["evals"]] == [2]
+    assert cut["final_eval"]["completion_rate"]["per_seed"] == cut["evals"][0]["completion_rate"]
     assert cut["updates"] == rcfg.chunk_updates == 2 and cut["updates_planned"] == 4
     assert "max_wall_s" in cut["stopped_early"] and straight["stopped_early"] is None
     assert ckpt.latest_step(str(tmp_path / "c" / "checkpoints")) == 2

@@ -150,10 +150,15 @@ def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int, with_traj:
     prefix ``stochastic_``. It runs on one device (``sharding.on_one_device``)."""
     params_b = shd.on_one_device(params_b)
     det, sto, _ = evaluator(mcfg, n_episodes, seed)(params_b)
-    traj = evaluator(mcfg, n_episodes, seed, trajectory=True)(params_b) if with_traj else None
+    traj = run_trajectory(mcfg, params_b, n_episodes, seed) if with_traj else None
     summ = summarize(host(det))
     summ.update({f"stochastic_{k}": v for k, v in summarize(host(sto)).items()})
     return summ, traj
+
+
+def run_trajectory(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int):
+    """Stacked states of seed 0's deterministic policy on evaluation layout 0 (the GIF's episode)."""
+    return evaluator(mcfg, n_episodes, seed, trajectory=True)(shd.on_one_device(params_b))
 
 
 OUTPUTS = ("metrics.csv", "evals.csv", "results.json", "reward_curve.png", "rollout.gif")
@@ -301,8 +306,17 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
                                              "evals": evals, "wall_s": wall})
     bar.close()
     train_wall = wall_before + clock() - t0
-    log(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds, final=True))
-    summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed, with_traj=rcfg.gif)
+    # an evaluation of these parameters already made (the budget stopped the run right after a
+    # scheduled one, or a resumed run had nothing left to train) is the final one: evaluation
+    # is deterministic in the parameters, so running it again would only repeat it
+    prior = next((e for e in evals if e["update"] == done_updates), None)
+    if prior is None:
+        log(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds, final=True))
+        summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed, with_traj=rcfg.gif)
+    else:
+        log(f"final evaluation: the evaluation after update {done_updates} (the same parameters)")
+        summ = {k: v for k, v in prior.items() if k not in ("update", "env_steps")}
+        traj = run_trajectory(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed) if rcfg.gif else None
     env_steps = int(host(state.env_steps)[0])
     evals = [e for e in evals if e["update"] != done_updates]
     evals.append({"update": done_updates, "env_steps": env_steps, **summ})
