@@ -151,12 +151,12 @@ long | ablate)
   ;;
 sweep)
   STEPS=${STEPS:-327680}; BUDGET=${BUDGET:-480}
-  VARIANTS=${VARIANTS:-"base;init_log_std=-0.5;discount_per_schedule_step=true;init_log_std=-0.5,discount_per_schedule_step=true;lr=1e-3;clip_eps=0.2;epochs=8;ent_coef=0.003;gae_lambda=0.9"}
+  VARIANTS=${VARIANTS:-"base;action_repeat=1,rollout_len=32,minibatch_size=1024;action_repeat=8,rollout_len=4,minibatch_size=128;action_repeat=4,rollout_len=4,minibatch_size=128;action_repeat=2,rollout_len=16,minibatch_size=512;lr=1e-3;clip_eps=0.2;ent_coef=0.003;gae_lambda=0.9"}
   sweep sweep simple 60
   ;;
 psweep)
   STEPS=${STEPS:-327680}; BUDGET=${BUDGET:-570}; PAR=${PAR:-4}; CONFIG=${CONFIG:-simple}
-  VARIANTS=${VARIANTS:-"base;init_log_std=-0.5;discount_per_schedule_step=true;init_log_std=-0.5,discount_per_schedule_step=true;lr=1e-3;clip_eps=0.2;epochs=8;ent_coef=0.003;gae_lambda=0.9"}
+  VARIANTS=${VARIANTS:-"base;action_repeat=1,rollout_len=32,minibatch_size=1024;action_repeat=8,rollout_len=4,minibatch_size=128;action_repeat=4,rollout_len=4,minibatch_size=128;action_repeat=2,rollout_len=16,minibatch_size=512;lr=1e-3;clip_eps=0.2;ent_coef=0.003;gae_lambda=0.9"}
   export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-$(awk "BEGIN {print 0.9 / $PAR}")} OUT STEPS BUDGET CONFIG PY
   export PSWEEP_START=$(date +%s)
   echo "$VARIANTS" | tr ';' '\n' | awk '{print NR-1 "\t" $0}' > "$OUT/psweep_variants.tsv"
