@@ -119,6 +119,10 @@ def main(argv=None) -> None:
     ap.add_argument("--csv", help="write one row per variant and evaluation here")
     args = ap.parse_args(argv)
     mcfg0, rcfg0 = load_config(args.config)
+    if rcfg0.devices == "auto":  # before hardware() starts JAX's backends
+        from tamarl_jax.train.sharding import request_host_devices
+
+        request_host_devices()
     hw = hardware()
     print(f"hardware: {hw}")
     rows, runs = [], []

@@ -51,7 +51,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--algo", choices=ALGOS, help="override the config's algo")
     t.add_argument("--seeds", type=_positive("--seeds"), help="number of seeds trained together")
     t.add_argument("--steps", type=_positive("--steps"),
-                   help="env steps per seed; sets num_updates = ceil(steps / (num_envs * rollout_len))")
+                   help="env steps per seed; sets num_updates = ceil(steps / (num_envs * rollout_len * action_repeat))")
     t.add_argument("--time-budget", type=float, metavar="SECONDS",
                    help="wall-clock budget of this invocation (sets run.max_wall_s): no chunk starts after it")
     t.add_argument("--out", default="runs/train", help="output directory (default runs/train)")

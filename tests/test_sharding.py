@@ -101,17 +101,26 @@ def test_device_counts_are_validated():
 def test_auto_devices_are_one_host_device_per_core_reduced_to_divide_the_batch(monkeypatch):
     """run.devices "auto": before JAX starts, one CPU device per core is requested (in a fresh
     process), not once the backends run; the count used is the largest that divides num_envs."""
-    script = textwrap.dedent('''
+    fresh = textwrap.dedent('''
         from tamarl_jax.train.sharding import cpu_cores, request_host_devices
         assert request_host_devices()
         import jax
         assert len(jax.devices("cpu")) == cpu_cores(), (jax.devices(), cpu_cores())
-        assert not request_host_devices()  # the backends run now
         print("ok")
     ''')
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-3000:] + r.stderr[-3000:]
+    running = textwrap.dedent('''
+        import jax
+        from tamarl_jax.train.sharding import request_host_devices
+        n = len(jax.devices("cpu"))  # starts the backends
+        assert not request_host_devices() and len(jax.devices("cpu")) == n == 1
+        print("ok")
+    ''')
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "host_platform_device_count" not in f)
+    env = {k: v for k, v in os.environ.items() if k != "JAX_NUM_CPU_DEVICES"}
+    env.update(JAX_PLATFORMS="cpu", XLA_FLAGS=flags)
+    for script in (fresh, running):
+        r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-3000:] + r.stderr[-3000:]
 
     import jax
 

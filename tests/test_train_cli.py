@@ -76,7 +76,6 @@ def test_resume_reproduces_uninterrupted_run(tmp_path, short_tiny, monkeypatch):
     cut = run_training(mcfg, budget, str(tmp_path / "c"), log=quiet, clock=clock)
     monkeypatch.setattr(runner, "run_eval", real_eval)
     assert len(calls) == 1 and [e["update"] for e in cut["evals"]] == [2]
-    assert cut["final_eval"]["completion_rate"]["per_seed"] == cut["evals"][0]["completion_rate"]
     assert cut["updates"] == rcfg.chunk_updates == 2 and cut["updates_planned"] == 4
     assert "max_wall_s" in cut["stopped_early"] and straight["stopped_early"] is None
     assert ckpt.latest_step(str(tmp_path / "c" / "checkpoints")) == 2

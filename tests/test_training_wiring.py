@@ -320,3 +320,36 @@ def test_evaluation_holds_the_action_of_a_policy_trained_with_action_repeat(hold
     act = lambda params, s: jnp.full((1, 1), s.pipeline_state.t, jnp.float32)
     final, _ = jax.jit(lambda: _episode_fn(_EvalStub(), act, None, None, hold=hold)(None, None, None))()
     assert float(final["reward_local"]) == expect
+
+
+def test_evaluation_holds_the_proposal_and_passes_it_through_the_safety_layer_at_every_step(monkeypatch):
+    """With a safety layer (a stub that adds 1 to every action), hold 3 holds the policy's
+    proposal and the layer acts on it at every step: executed 1, 1, 1, 4, 4, 4, 7 (22 in all),
+    not the layer's output fed back into it (1, 2, 3, ...)."""
+    from tamarl_jax import safety
+    from tamarl_jax.safety import SafetyConfig, SafetyInfo
+    from tamarl_jax.train.evaluate import _episode_fn
+
+    monkeypatch.setattr(safety, "make_layer", lambda env, cfg: lambda a, ps: (a + 1.0, SafetyInfo.zeros(1)))
+    act = lambda params, s: jnp.full((1, 1), s.pipeline_state.t, jnp.float32)
+    episode = _episode_fn(_EvalStub(), act, None, None, safety=SafetyConfig(mode="active"), hold=3)
+    final, _ = jax.jit(lambda: episode(None, None, None))()
+    assert float(final["reward_local"]) == 22.0
+
+
+def test_safety_metrics_of_held_actions_leave_out_the_steps_after_an_episode_ends():
+    """Two control steps of two envs, one arm each; env 1's episode ended after the first step
+    and its second step's info is NaN: the means are over the three live steps only."""
+    from tamarl_jax.safety import SafetyInfo, safety_metrics
+
+    moved = jnp.array([[[True], [False]], [[True], [True]]])  # (steps, envs, arms)
+    correction = jnp.array([[[0.3], [0.0]], [[0.6], [jnp.nan]]])
+    z = jnp.zeros((2, 2))
+    info = SafetyInfo(moved=moved, correction=correction, risk=z, risk_projected=z, violation=z.at[1, 1].set(jnp.nan),
+                      fallback=jnp.zeros((2, 2), bool), backup=moved)
+    live = jnp.array([[True, True], [True, False]])
+    m = safety_metrics(info, live)
+    np.testing.assert_allclose(float(m["safety_intervention_rate"]), 2 / 3, rtol=1e-6)
+    np.testing.assert_allclose(float(m["safety_correction"]), 0.3, rtol=1e-6)
+    np.testing.assert_allclose(float(m["safety_violation_steps"]), 0.0)
+    np.testing.assert_allclose(float(safety_metrics(info)["safety_intervention_rate"]), 0.75)

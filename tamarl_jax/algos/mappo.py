@@ -582,7 +582,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         v_raw = raw_values(params, gs, s.obs)
         v = vn.denormalize(v_raw)
         status = s.pipeline_state.topo.status
-        s2, (final_gs, final_obs, next_status), pool_index, reward, gamma, sinfo = envs.step_held(
+        s2, (final_gs, final_obs, next_status), pool_index, reward, gamma, sinfo, live = envs.step_held(
             s, act, pool, pool_index, cfg.action_repeat, execute, discount)
         boot = truncation_bootstrap(cfg, gamma, s2.info["truncated"], values(params, vn, final_gs, final_obs))
         bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
@@ -596,7 +596,7 @@ def make_train(config: MAPPOConfig, env=None, hooks: Hooks = Hooks()) -> Trainer
         tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
                         done=s2.done, gamma=gamma, bootstrap=boot, status=status, next_status=next_status,
                         sched=rec, sched_reward=s_rew)
-        ep = step_record(s2, reward, bad, sinfo, sched is not None)
+        ep = step_record(s2, reward, bad, sinfo, sched is not None, live)
         return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
     bt = lambda x: jnp.broadcast_to(x[..., None], x.shape + (n,))

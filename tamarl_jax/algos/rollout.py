@@ -92,13 +92,15 @@ class EnvBatch:
         statuses), the new pool index, reward (E, N): the arm rewards r_i of the live control
         steps i summed as sum_i (prod_{l<i} g_l) r_i, discount (E,): prod_i g_i over the live
         steps, with g_i = ``discount(state_i)`` (the per-control-step discount of the state the
-        step starts from), the safety infos stacked over the ``repeat`` steps or None). With
+        step starts from), the safety infos stacked over the ``repeat`` steps or None, and live
+        (repeat, E): whether each step belonged to the episode, for ``safety_metrics``). With
         ``repeat`` 1 this is ``step`` with the step's ``arm_rewards`` and ``discount(s)``."""
         em = s.info["episode_metrics"]
         a, info = execute(act, s)
         disc = discount(s)
         nxt = self.venv.step(s, a)
         reward = nxt.info["arm_rewards"]
+        live = jnp.ones((1,) + disc.shape, bool)
         if repeat > 1:
             def inner(carry, _):
                 cur, reward, disc = carry
@@ -108,26 +110,28 @@ class EnvBatch:
                 new = self.venv.step(cur, a)
                 keep = lambda x, old: jnp.where(jnp.reshape(live, live.shape + (1,) * (x.ndim - live.ndim)), x, old)
                 reward = reward + jnp.where(live[:, None], disc[:, None] * new.info["arm_rewards"], 0.0)
-                return (jax.tree.map(keep, new, cur), reward, jnp.where(live, disc * g, disc)), info
+                return (jax.tree.map(keep, new, cur), reward, jnp.where(live, disc * g, disc)), (info, live)
 
-            (nxt, reward, disc), infos = jax.lax.scan(inner, (nxt, reward, disc), None, repeat - 1)
+            (nxt, reward, disc), (infos, lives) = jax.lax.scan(inner, (nxt, reward, disc), None, repeat - 1)
+            live = jnp.concatenate([live, lives])
             if info is not None:
                 info = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest]), info, infos)
         elif info is not None:
             info = jax.tree.map(lambda x: x[None], info)
         final = (nxt.info["global_state"], nxt.obs, nxt.pipeline_state.topo.status)
         if pool is None:
-            return self.auto.reset_done(nxt, em), final, pool_index, reward, disc, info
+            return self.auto.reset_done(nxt, em), final, pool_index, reward, disc, info, live
         s2, pool_index = self.auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
-        return s2, final, pool_index, reward, disc, info
+        return s2, final, pool_index, reward, disc, info, live
 
 
-def step_record(s2, reward: jax.Array, bad: jax.Array, sinfo=None, scheduler: bool = False) -> dict:
+def step_record(s2, reward: jax.Array, bad: jax.Array, sinfo=None, scheduler: bool = False, live=None) -> dict:
     """The step's contribution to the update's metrics: sums over the envs whose episode ended
     of their episode metrics (the keys of ``EPISODE_KEYS`` the env reports, entanglement events,
     the scheduler's with ``scheduler``), the number of episodes ended, the mean reward,
     ``nonfinite_steps`` (env steps with a non-finite reward or bootstrap: ``bad`` (E,)), and the
-    safety layer's step metrics with ``sinfo``."""
+    safety layer's step metrics with ``sinfo`` (over the control steps where ``live`` is true,
+    when given: those of a held action, ``EnvBatch.step_held``)."""
     ep_done = s2.info["episode_done"]
     em = s2.info["episode_metrics"]
     keys = [k for k in EPISODE_KEYS + ("episode_entangle_events",) if k in em]
@@ -138,7 +142,7 @@ def step_record(s2, reward: jax.Array, bad: jax.Array, sinfo=None, scheduler: bo
     ep["step_reward"] = jnp.mean(reward)
     ep["nonfinite_steps"] = jnp.sum(bad)
     if sinfo is not None:
-        ep.update(safety_metrics(sinfo))
+        ep.update(safety_metrics(sinfo, live))
     return ep
 
 

@@ -69,17 +69,27 @@ class SafetyInfo:
                           backup=jnp.zeros((n_arms,), bool))
 
 
-def safety_metrics(info: SafetyInfo) -> dict:
-    """Scalar summaries (means over every leading axis): ``safety_intervention_rate`` (fraction of
-    agent-steps moved), ``safety_correction`` (mean per-arm correction norm), ``safety_violation_steps``
-    (fraction of steps whose linearised constraint could not be met), ``safety_qp_fallbacks``
-    (fraction of steps on which the QP failed and the one-constraint projection stood in),
-    ``safety_backup_rate`` (fraction of agent-steps under the backup action)."""
-    return {"safety_intervention_rate": jnp.mean(info.moved.astype(jnp.float32)),
-            "safety_correction": jnp.mean(info.correction),
-            "safety_violation_steps": jnp.mean((info.violation > 1e-6).astype(jnp.float32)),
-            "safety_qp_fallbacks": jnp.mean(info.fallback.astype(jnp.float32)),
-            "safety_backup_rate": jnp.mean(info.backup.astype(jnp.float32))}
+def safety_metrics(info: SafetyInfo, live=None) -> dict:
+    """Scalar summaries (means over every leading axis, or with ``live``, a bool array of the
+    leading axes of ``info.violation``, over the steps where it is true; the others, e.g. steps
+    of an episode that has ended, are left out even where their values are not finite):
+    ``safety_intervention_rate`` (fraction of agent-steps moved), ``safety_correction`` (mean
+    per-arm correction norm), ``safety_violation_steps`` (fraction of steps whose linearised
+    constraint could not be met), ``safety_qp_fallbacks`` (fraction of steps on which the QP
+    failed and the one-constraint projection stood in), ``safety_backup_rate`` (fraction of
+    agent-steps under the backup action)."""
+    def mean(x):
+        x = x.astype(jnp.float32)
+        if live is None:
+            return jnp.mean(x)
+        w = jnp.broadcast_to(jnp.reshape(live, live.shape + (1,) * (x.ndim - live.ndim)), x.shape)
+        return jnp.sum(jnp.where(w, x, 0.0)) / jnp.maximum(jnp.sum(w), 1)
+
+    return {"safety_intervention_rate": mean(info.moved),
+            "safety_correction": mean(info.correction),
+            "safety_violation_steps": mean(info.violation > 1e-6),
+            "safety_qp_fallbacks": mean(info.fallback),
+            "safety_backup_rate": mean(info.backup)}
 
 
 def make_layer(env, cfg: SafetyConfig, qp=project_qp, risk_model=None):

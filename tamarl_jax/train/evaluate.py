@@ -28,7 +28,8 @@ SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safet
 def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int = 1):
     """episode(params, layout, key) -> (final metrics, stacked pipeline states) with actions
     ``act(params, brax_state)`` taken at every ``hold``-th control step (t % hold == 0) and held
-    in between (a policy trained with ``action_repeat`` = hold), after ``schedule`` (``(init(state) -> state, decide(params,
+    in between (a policy trained with ``action_repeat`` = hold; the held proposal goes through
+    the safety layer at every step, as in training), after ``schedule`` (``(init(state) -> state, decide(params,
     state) -> state)``, the learned scheduler; None: the environment's own rule) has assigned
     processes at each decision point, passed through the safety layer of ``safety`` (a
     ``SafetyConfig``; None or mode "off": no layer); see ``make_evaluator``. With a layer the
@@ -55,11 +56,12 @@ def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int =
             s, final, seen, held = carry
             if schedule is not None:
                 s = schedule[1](params, s)
-            a = act(params, s)
-            if hold > 1:
-                a = jnp.where(s.pipeline_state.t % hold == 0, a, held)
+            proposal = act(params, s)
+            if hold > 1:  # the policy's proposal is held; the layer acts on it at every step
+                proposal = jnp.where(s.pipeline_state.t % hold == 0, proposal, held)
+            a = proposal
             if layer is not None:
-                a, info = layer(a, s.pipeline_state)
+                a, info = layer(proposal, s.pipeline_state)
             s2 = env.step(s, a)
             first = (s2.done > 0) & ~seen
             new = {k: jnp.where(first, s2.metrics[k], final[k]) for k in EVAL_KEYS}
@@ -72,7 +74,7 @@ def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int =
                 new["safety_agent_steps"] = final["safety_agent_steps"] + live * info.moved.shape[0]
                 new["safety_qp_fallbacks"] = final["safety_qp_fallbacks"] + live * info.fallback.astype(jnp.float32)
                 new["safety_backup"] = final["safety_backup"] + live * jnp.sum(info.backup.astype(jnp.float32))
-            return (s2, new, seen | (s2.done > 0), a if hold > 1 else held), s2.pipeline_state
+            return (s2, new, seen | (s2.done > 0), proposal if hold > 1 else held), s2.pipeline_state
 
         held = jnp.zeros((env.n_arms, env.action_size), jnp.float32) if hold > 1 else None
         (_, final, _, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool), held), None, env.max_episode_steps)

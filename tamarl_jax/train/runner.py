@@ -257,7 +257,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
         f"steps{held}, {total} updates, env batch split over {n_dev} of {len(jax.devices())} {jax.devices()[0].platform} "
         f"device(s)")
     bar = Progress(log, total, done_updates, bar=progress_bar)
-    stopped, first = None, None
+    stopped, first, evaluated_at = None, None, None
     while done_updates < total:
         if rcfg.max_wall_s and clock() - t_call >= rcfg.max_wall_s:
             stopped = f"time budget run.max_wall_s = {rcfg.max_wall_s:g} s reached after update {done_updates}"
@@ -296,6 +296,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
             bar.line(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds))
             summ, _ = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
             evals.append({"update": done_updates, "env_steps": int(last[0]["env_steps"]), **summ})
+            evaluated_at = done_updates
             if tb is not None:
                 tb.evaluation(int(last[0]["env_steps"]), summ)
             bar.line(f"  eval: reward {np.mean(summ['eval_reward']):.3f}  completion {np.mean(summ['completion_rate']):.1f}%  "
@@ -306,10 +307,10 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
                                              "evals": evals, "wall_s": wall})
     bar.close()
     train_wall = wall_before + clock() - t0
-    # an evaluation of these parameters already made (the budget stopped the run right after a
-    # scheduled one, or a resumed run had nothing left to train) is the final one: evaluation
-    # is deterministic in the parameters, so running it again would only repeat it
-    prior = next((e for e in evals if e["update"] == done_updates), None)
+    # an evaluation of these parameters made by this call with these settings (the budget stopped
+    # the run right after a scheduled one) is the final one: evaluation is deterministic in the
+    # parameters, so running it again would only repeat it
+    prior = evals[-1] if evaluated_at is not None and evaluated_at == done_updates else None
     if prior is None:
         log(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds, final=True))
         summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed, with_traj=rcfg.gif)

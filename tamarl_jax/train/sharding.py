@@ -17,6 +17,7 @@ so each process holds only its own shards.
 
 from __future__ import annotations
 
+import math
 import os
 
 import jax
@@ -43,11 +44,20 @@ def make_mesh(n_devices: int, num_envs: int) -> Mesh:
 
 
 def cpu_cores() -> int:
-    """CPU cores this process may run on."""
+    """CPU cores this process may run on: its affinity set (all cores where that is not known),
+    capped by a cgroup v2 CPU quota (``/sys/fs/cgroup/cpu.max``, a container's --cpus)."""
     try:
-        return len(os.sched_getaffinity(0))
+        n = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+        n = os.cpu_count() or 1
+    try:
+        with open("/sys/fs/cgroup/cpu.max") as f:
+            quota, period = f.read().split()[:2]
+        if quota != "max":
+            n = min(n, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return n
 
 
 def request_host_devices() -> bool:
@@ -58,12 +68,12 @@ def request_host_devices() -> bool:
     whether it was set (False: the backends were running already, or the count was set by the
     caller, e.g. ``XLA_FLAGS=--xla_force_host_platform_device_count``). Harmless on a GPU
     machine: the default backend stays the GPU."""
-    from jax._src import xla_bridge
-
-    if xla_bridge.backends_are_initialized() or "xla_force_host_platform_device_count" in os.environ.get(
-            "XLA_FLAGS", "") or jax.config.jax_num_cpu_devices not in (-1, 1):
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "") or jax.config.jax_num_cpu_devices != -1:
         return False
-    jax.config.update("jax_num_cpu_devices", cpu_cores())
+    try:
+        jax.config.update("jax_num_cpu_devices", cpu_cores())
+    except RuntimeError:  # JAX refuses the setting once its backends run
+        return False
     return True
 
 
