@@ -53,11 +53,10 @@ def cpu_cores() -> int:
     try:
         with open("/sys/fs/cgroup/cpu.max") as f:
             quota, period = f.read().split()[:2]
-        if quota != "max":
-            n = min(n, max(1, math.ceil(int(quota) / int(period))))
-    except (OSError, ValueError):
-        pass
-    return n
+        limit = n if quota == "max" else max(1, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError):  # no cgroup v2 quota file (or an unreadable one): no quota
+        limit = n
+    return min(n, limit)
 
 
 def request_host_devices() -> bool:
