@@ -71,13 +71,10 @@ class EnvBatch:
 
     def step(self, s, act, pool, pool_index):
         """Auto-resetting step of the batch (from ``pool`` when given) that also returns the
-        pre-reset (global states, observations, topology statuses) and the new pool index."""
-        em = s.info["episode_metrics"]
-        nxt = self.venv.step(s, act)
-        final = (nxt.info["global_state"], nxt.obs, nxt.pipeline_state.topo.status)
-        if pool is None:
-            return self.auto.reset_done(nxt, em), final, pool_index
-        s2, pool_index = self.auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
+        pre-reset (global states, observations, topology statuses) and the new pool index:
+        ``step_held`` for one control step with the action as given."""
+        s2, final, pool_index, *_ = self.step_held(s, act, pool, pool_index, 1, lambda a, _: (a, None),
+                                                   lambda st: jnp.ones(st.done.shape, jnp.float32))
         return s2, final, pool_index
 
     def step_held(self, s, act, pool, pool_index, repeat: int, execute, discount):
@@ -96,6 +93,8 @@ class EnvBatch:
         (repeat, E): whether each step belonged to the episode, for ``safety_metrics``). With
         ``repeat`` 1 this is ``step`` with the step's ``arm_rewards`` and ``discount(s)``."""
         em = s.info["episode_metrics"]
+        # the first step runs outside the scan: its state is always live (a fresh state still
+        # carries the finished episode's done flag), and with repeat 1 no selection is needed
         a, info = execute(act, s)
         disc = discount(s)
         nxt = self.venv.step(s, a)

@@ -310,7 +310,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     # an evaluation of these parameters made by this call with these settings (the budget stopped
     # the run right after a scheduled one) is the final one: evaluation is deterministic in the
     # parameters, so running it again would only repeat it
-    prior = evals[-1] if evaluated_at is not None and evaluated_at == done_updates else None
+    prior = evals[-1] if evaluated_at == done_updates else None
     if prior is None:
         log(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds, final=True))
         summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed, with_traj=rcfg.gif)
