@@ -61,7 +61,8 @@ class StubEnv:
         t = state.pipeline_state.t + 1
         done = (t >= EP_LEN).astype(jnp.float32)
         reward = jnp.stack([jnp.where(t == self.nan_at, jnp.nan, t), 10 * t]).astype(jnp.float32)
-        return self._state(t, state.pipeline_state.key, reward, done, done * self.truncate)
+        s = self._state(t, state.pipeline_state.key, reward, done, done * self.truncate)
+        return s.replace(info={**state.info, **s.info})  # keeps the wrappers' keys, as brax envs do
 
 
 def _rollout(algo, truncate, time_limit="terminal"):
@@ -335,6 +336,58 @@ def test_evaluation_holds_the_proposal_and_passes_it_through_the_safety_layer_at
     episode = _episode_fn(_EvalStub(), act, None, None, safety=SafetyConfig(mode="active"), hold=3)
     final, _ = jax.jit(lambda: episode(None, None, None))()
     assert float(final["reward_local"]) == 22.0
+
+
+class _LayoutStub(_EvalStub):
+    """_EvalStub whose layout is a number that the observation carries, and whose pipeline state
+    carries the reset key and the executed action's sign (as its status), so the episodes of a
+    batch and their trajectories differ."""
+
+    def reset_to(self, layout, key):
+        s = self._state(jnp.zeros((), jnp.int32), jnp.zeros(()))
+        return s.replace(obs=jnp.full((1, 1), layout), pipeline_state=s.pipeline_state.replace(key=key))
+
+    def step(self, state, action):
+        s = super().step(state, action)
+        ps = s.pipeline_state.replace(key=state.pipeline_state.key,
+                                      topo=_Topo(status=jnp.sign(action[0, 0]).astype(jnp.int32)))
+        return s.replace(obs=state.obs, pipeline_state=ps)
+
+
+def test_batched_evaluation_equals_its_episodes_one_by_one(monkeypatch):
+    """make_evaluator steps the S x 2 n episodes (both policies) together in one scan and slices
+    the video's episode out of the batch: its metrics equal each episode run on its own by
+    ``_episode_fn``, and its trajectory that of seed 0's deterministic policy on layout 0. The
+    stub policy acts params x layout (deterministic) or a normal draw of the step's key, held 2
+    steps."""
+    from types import SimpleNamespace
+
+    from tamarl_jax.safety import SafetyConfig
+    from tamarl_jax.train import evaluate as ev
+
+    n = 3
+    layouts = jnp.array([1.0, -2.0, 0.5])
+    monkeypatch.setattr(ev, "eval_layouts", lambda env, n_episodes, seed: layouts[:n_episodes])
+    act = lambda params, obs, key, deterministic: jnp.where(deterministic, params * obs,
+                                                            jax.random.normal(key, obs.shape))
+    trainer = SimpleNamespace(env=_LayoutStub(), config=SimpleNamespace(safety=SafetyConfig(eval_monitor=False),
+                                                                      action_repeat=2),
+                              act=act, schedule=None)
+    params_b = jnp.array([1.0, -3.0])
+    det, sto, traj = ev.make_evaluator(trainer, n, 7)(params_b)
+    episode = ev._episode_fn(trainer.env, ev._policy(trainer), None, None, hold=2)
+    keys = jax.random.split(jax.random.PRNGKey(8), n)
+    for s in range(2):
+        for i in range(n):
+            for batch, stochastic in ((det, False), (sto, True)):
+                ref, ref_traj = jax.jit(episode)((params_b[s], jnp.array(stochastic)), layouts[i], keys[i])
+                for k, v in ref.items():
+                    np.testing.assert_allclose(np.asarray(batch[k])[s, i], np.asarray(v), rtol=1e-6, err_msg=k)
+                if (s, i, stochastic) == (0, 0, False):
+                    jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)),
+                                 traj, ref_traj)
+    # seed 1's deterministic policy on layout 1 acts -3 x -2 = 6, held: 7 live steps, 42
+    assert float(np.asarray(det["reward_local"])[1, 1]) == 42.0
 
 
 def test_safety_metrics_of_held_actions_leave_out_the_steps_after_an_episode_ends():

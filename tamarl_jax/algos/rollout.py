@@ -93,17 +93,19 @@ class EnvBatch:
         (repeat, E): whether each step belonged to the episode, for ``safety_metrics``). With
         ``repeat`` 1 this is ``step`` with the step's ``arm_rewards`` and ``discount(s)``."""
         em = s.info["episode_metrics"]
-        # the first step runs outside the scan: its state is always live (a fresh state still
-        # carries the finished episode's done flag), and with repeat 1 no selection is needed
-        a, info = execute(act, s)
-        disc = discount(s)
-        nxt = self.venv.step(s, a)
-        reward = nxt.info["arm_rewards"]
-        live = jnp.ones((1,) + disc.shape, bool)
-        if repeat > 1:
-            def inner(carry, _):
+        if repeat == 1:
+            a, info = execute(act, s)
+            disc = discount(s)
+            nxt = self.venv.step(s, a)
+            reward = nxt.info["arm_rewards"]
+            live = jnp.ones((1,) + disc.shape, bool)
+            info = None if info is None else jax.tree.map(lambda x: x[None], info)
+        else:
+            # one scan over the repeat, so the env step is compiled once; the first step is
+            # always live (a fresh state still carries the finished episode's done flag)
+            def inner(carry, i):
                 cur, reward, disc = carry
-                live = cur.done == 0
+                live = (i == 0) | (cur.done == 0)
                 a, info = execute(act, cur)
                 g = discount(cur)
                 new = self.venv.step(cur, a)
@@ -111,12 +113,9 @@ class EnvBatch:
                 reward = reward + jnp.where(live[:, None], disc[:, None] * new.info["arm_rewards"], 0.0)
                 return (jax.tree.map(keep, new, cur), reward, jnp.where(live, disc * g, disc)), (info, live)
 
-            (nxt, reward, disc), (infos, lives) = jax.lax.scan(inner, (nxt, reward, disc), None, repeat - 1)
-            live = jnp.concatenate([live, lives])
-            if info is not None:
-                info = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest]), info, infos)
-        elif info is not None:
-            info = jax.tree.map(lambda x: x[None], info)
+            e, n = act.shape[0], act.shape[1]
+            init = (s, jnp.zeros((e, n), jnp.float32), jnp.ones((e,), jnp.float32))
+            (nxt, reward, disc), (info, live) = jax.lax.scan(inner, init, jnp.arange(repeat))
         final = (nxt.info["global_state"], nxt.obs, nxt.pipeline_state.topo.status)
         if pool is None:
             return self.auto.reset_done(nxt, em), final, pool_index, reward, disc, info, live

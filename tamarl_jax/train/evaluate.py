@@ -25,6 +25,53 @@ def term_weights(env) -> dict:
 SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safety_qp_fallbacks", "safety_backup")
 
 
+def _episode_parts(env, act, safety=None, schedule=None, hold: int = 1):
+    """(start(params, layout, key) -> carry, step(params, carry) -> (carry, pipeline state)) of
+    one evaluation episode, the pieces of ``_episode_fn``'s episode; the carry's second element
+    is the metrics dict that the episode returns."""
+    from tamarl_jax.safety import make_layer
+
+    weights = term_weights(env)
+    layer = make_layer(env, safety) if safety is not None and safety.enabled else None
+
+    def start(params, layout, key):
+        s = env.reset_to(layout, key)
+        if schedule is not None:
+            s = schedule[0](s)
+        final = {k: s.metrics[k] for k in EVAL_KEYS}
+        final.update({f"reward_{k}": jnp.zeros((), jnp.float32) for k in weights})
+        if layer is not None:
+            final.update({k: jnp.zeros((), jnp.float32) for k in SAFETY_SUMS})
+        held = jnp.zeros((env.n_arms, env.action_size), jnp.float32) if hold > 1 else None
+        return s, final, jnp.zeros((), bool), held
+
+    def step(params, carry):
+        s, final, seen, held = carry
+        if schedule is not None:
+            s = schedule[1](params, s)
+        proposal = act(params, s)
+        if hold > 1:  # the policy's proposal is held; the layer acts on it at every step
+            proposal = jnp.where(s.pipeline_state.t % hold == 0, proposal, held)
+        a = proposal
+        if layer is not None:
+            a, info = layer(proposal, s.pipeline_state)
+        s2 = env.step(s, a)
+        first = (s2.done > 0) & ~seen
+        new = {k: jnp.where(first, s2.metrics[k], final[k]) for k in EVAL_KEYS}
+        new.update({f"reward_{k}": final[f"reward_{k}"] + jnp.where(seen, 0.0, w * s2.metrics[f"r_{k}"])
+                    for k, w in weights.items()})
+        if layer is not None:
+            live = jnp.where(seen, 0.0, 1.0)
+            new["safety_moved"] = final["safety_moved"] + live * jnp.sum(info.moved.astype(jnp.float32))
+            new["safety_correction"] = final["safety_correction"] + live * jnp.sum(info.correction)
+            new["safety_agent_steps"] = final["safety_agent_steps"] + live * info.moved.shape[0]
+            new["safety_qp_fallbacks"] = final["safety_qp_fallbacks"] + live * info.fallback.astype(jnp.float32)
+            new["safety_backup"] = final["safety_backup"] + live * jnp.sum(info.backup.astype(jnp.float32))
+        return (s2, new, seen | (s2.done > 0), proposal if hold > 1 else held), s2.pipeline_state
+
+    return start, step
+
+
 def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int = 1):
     """episode(params, layout, key) -> (final metrics, stacked pipeline states) with actions
     ``act(params, brax_state)`` taken at every ``hold``-th control step (t % hold == 0) and held
@@ -38,47 +85,12 @@ def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int =
     ``safety_agent_steps`` (arm-steps) and ``safety_qp_fallbacks`` (steps whose QP failed and the
     one-constraint projection stood in) and ``safety_backup`` (arm-steps under the backup action),
     each summed up to the step where the episode ended."""
-    from tamarl_jax.safety import make_layer
-
-    weights = term_weights(env)
-    layer = make_layer(env, safety) if safety is not None and safety.enabled else None
+    start, step = _episode_parts(env, act, safety, schedule, hold)
 
     def episode(params, layout, key):
-        s = env.reset_to(layout, key)
-        if schedule is not None:
-            s = schedule[0](s)
-        final = {k: s.metrics[k] for k in EVAL_KEYS}
-        final.update({f"reward_{k}": jnp.zeros((), jnp.float32) for k in weights})
-        if layer is not None:
-            final.update({k: jnp.zeros((), jnp.float32) for k in SAFETY_SUMS})
-
-        def step(carry, _):
-            s, final, seen, held = carry
-            if schedule is not None:
-                s = schedule[1](params, s)
-            proposal = act(params, s)
-            if hold > 1:  # the policy's proposal is held; the layer acts on it at every step
-                proposal = jnp.where(s.pipeline_state.t % hold == 0, proposal, held)
-            a = proposal
-            if layer is not None:
-                a, info = layer(proposal, s.pipeline_state)
-            s2 = env.step(s, a)
-            first = (s2.done > 0) & ~seen
-            new = {k: jnp.where(first, s2.metrics[k], final[k]) for k in EVAL_KEYS}
-            new.update({f"reward_{k}": final[f"reward_{k}"] + jnp.where(seen, 0.0, w * s2.metrics[f"r_{k}"])
-                        for k, w in weights.items()})
-            if layer is not None:
-                live = jnp.where(seen, 0.0, 1.0)
-                new["safety_moved"] = final["safety_moved"] + live * jnp.sum(info.moved.astype(jnp.float32))
-                new["safety_correction"] = final["safety_correction"] + live * jnp.sum(info.correction)
-                new["safety_agent_steps"] = final["safety_agent_steps"] + live * info.moved.shape[0]
-                new["safety_qp_fallbacks"] = final["safety_qp_fallbacks"] + live * info.fallback.astype(jnp.float32)
-                new["safety_backup"] = final["safety_backup"] + live * jnp.sum(info.backup.astype(jnp.float32))
-            return (s2, new, seen | (s2.done > 0), proposal if hold > 1 else held), s2.pipeline_state
-
-        held = jnp.zeros((env.n_arms, env.action_size), jnp.float32) if hold > 1 else None
-        (_, final, _, _), traj = jax.lax.scan(step, (s, final, jnp.zeros((), bool), held), None, env.max_episode_steps)
-        return final, traj
+        carry, traj = jax.lax.scan(lambda c, _: step(params, c), start(params, layout, key), None,
+                                   env.max_episode_steps)
+        return carry[1], traj
 
     return episode
 
@@ -114,52 +126,44 @@ def _schedule(trainer):
     return trainer.schedule_init, decide
 
 
-def make_evaluator(trainer, n_episodes: int, seed: int, with_traj: bool = True):
+def make_evaluator(trainer, n_episodes: int, seed: int):
     """jitted f(params batched over seeds) -> (deterministic metrics {key: (S, n_episodes)},
     stochastic metrics of the same form, stacked pipeline states (T, ...) of seed 0's
-    deterministic policy on layout 0, or None without ``with_traj``: that episode is then
-    neither compiled nor run a second time). Each episode runs from ``env.reset_to(layout_i)``
-    for ``max_episode_steps`` steps, with the mean action tanh(mu) (deterministic) or an action
-    sampled from the policy (stochastic), at every step or, for a policy trained with
-    ``action_repeat`` k, at every k-th step and held in between (stochastic; one program, one batch of 2 n episodes); its
+    deterministic policy on layout 0, for rollout videos). Each episode runs from
+    ``env.reset_to(layout_i)`` for ``max_episode_steps`` steps, with the mean action tanh(mu)
+    (deterministic) or an action sampled from the policy (stochastic), at every step or, for a
+    policy trained with ``action_repeat`` k, at every k-th step and held in between; its
     metrics are those of the step where ``done`` first became 1, plus ``reward_<term>``: each
     eq. 26 term's signed, weighted contribution to ``episode_return_eval`` (mean over arms,
-    summed over the episode's steps; the contributions add up to it)."""
+    summed over the episode's steps; the contributions add up to it). The S x 2 n episodes
+    (both policies) step together as one batch in one scan over time, so the environment step
+    is compiled once and the video's episode is a slice of the batch, not a second program."""
     env = trainer.env
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety.for_evaluation(),
-                          _schedule(trainer), _hold(trainer))
+    start, step = _episode_parts(env, _policy(trainer), trainer.config.safety.for_evaluation(),
+                                 _schedule(trainer), _hold(trainer))
 
-    # the two policies as 2 n episodes of one vmap (flag per episode): one batch axis, so the
-    # program compiles about as fast as a single policy's
+    # the two policies as 2 n episodes of one vmap (flag per episode)
     layouts2 = jax.tree.map(lambda x: jnp.concatenate([x, x]), layouts)
     keys2 = jnp.concatenate([keys, keys])
     flags = jnp.arange(2 * n_episodes) >= n_episodes
 
     def evaluate(params_b):
-        both = jax.vmap(lambda p: jax.vmap(lambda l, k, f: episode((p, f), l, k)[0])(layouts2, keys2, flags))(params_b)
+        carry = jax.vmap(lambda p: jax.vmap(lambda l, k, f: start((p, f), l, k))(layouts2, keys2, flags))(params_b)
+        batched = jax.vmap(lambda p, c: jax.vmap(lambda f, ci: step((p, f), ci))(flags, c))
+
+        def tick(c, _):
+            c2, ps = batched(params_b, c)
+            return c2, jax.tree.map(lambda x: x[0, 0], ps)  # seed 0, layout 0, deterministic
+
+        carry, traj = jax.lax.scan(tick, carry, None, env.max_episode_steps)
+        both = carry[1]
         det = jax.tree.map(lambda x: x[:, :n_episodes], both)
         sto = jax.tree.map(lambda x: x[:, n_episodes:], both)
-        if not with_traj:
-            return det, sto, None
-        p0 = jax.tree.map(lambda x: x[0], params_b)
-        l0 = jax.tree.map(lambda x: x[0], layouts)
-        return det, sto, episode((p0, jnp.array(False)), l0, keys[0])[1]
+        return det, sto, traj
 
     return jax.jit(evaluate)
-
-
-def make_trajectory(trainer, n_episodes: int, seed: int):
-    """jitted f(params batched over seeds) -> stacked pipeline states (T, ...) of seed 0's policy
-    on evaluation layout 0 (the episode ``make_evaluator`` scores first), for rollout videos."""
-    env = trainer.env
-    layouts = eval_layouts(env, n_episodes, seed)
-    keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, keys, trainer.config.safety, _schedule(trainer),
-                          _hold(trainer))
-    l0 = jax.tree.map(lambda x: x[0], layouts)
-    return jax.jit(lambda params_b: episode((jax.tree.map(lambda x: x[0], params_b), jnp.array(False)), l0, keys[0])[1])
 
 
 def evaluate_scripted(env, policy, n_episodes: int, seed: int, safety=None) -> dict:

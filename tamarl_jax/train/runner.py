@@ -24,7 +24,7 @@ from tamarl_jax.train.progress import Progress, fmt_s
 from tamarl_jax.train.report import summary_lines
 from tamarl_jax.train.config import RunConfig, TrainConfigError, from_dict, to_dict
 from tamarl_jax.safety import SafetyConfig
-from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, make_trajectory, summarize, unstack
+from tamarl_jax.train.evaluate import evaluate_scripted, make_evaluator, summarize, unstack
 
 LOG_KEYS = ("update", "env_steps", "episodes", "episode_return", "episode_return_eval", "completion_rate",
             "episode_entangled", "idle_rate", "step_reward", "loss", "pg_loss", "value_loss", "entropy", "approx_kl",
@@ -101,16 +101,15 @@ def build(mcfg: MAPPOConfig) -> Built:
     return _BUILT[k]
 
 
-def _eval_key(mcfg: MAPPOConfig, n_episodes: int, seed: int, trajectory: bool = False) -> tuple:
-    return (_key(mcfg), n_episodes, seed, trajectory)
+def _eval_key(mcfg: MAPPOConfig, n_episodes: int, seed: int) -> tuple:
+    return (_key(mcfg), n_episodes, seed)
 
 
-def evaluator(mcfg: MAPPOConfig, n_episodes: int, seed: int, trajectory: bool = False) -> Callable:
-    """The compiled-once evaluation of ``mcfg`` (``trajectory``: the rollout-video episode instead)."""
-    k = _eval_key(mcfg, n_episodes, seed, trajectory)
+def evaluator(mcfg: MAPPOConfig, n_episodes: int, seed: int) -> Callable:
+    """The compiled-once evaluation of ``mcfg`` (``evaluate.make_evaluator``)."""
+    k = _eval_key(mcfg, n_episodes, seed)
     if k not in _EVALUATORS:
-        t = build(mcfg).trainer
-        _EVALUATORS[k] = make_trajectory(t, n_episodes, seed) if trajectory else make_evaluator(t, n_episodes, seed, False)
+        _EVALUATORS[k] = make_evaluator(build(mcfg).trainer, n_episodes, seed)
     return _EVALUATORS[k]
 
 
@@ -144,21 +143,14 @@ def _nanmean(xs) -> float:
     return float(np.mean(xs)) if xs else float("nan")
 
 
-def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int, with_traj: bool = False):
-    """(summary over seeds, stacked states of seed 0 on layout 0 or None without ``with_traj``)
-    of one evaluation: the deterministic policy's metrics, and the stochastic policy's with the
-    prefix ``stochastic_``. It runs on one device (``sharding.on_one_device``)."""
-    params_b = shd.on_one_device(params_b)
-    det, sto, _ = evaluator(mcfg, n_episodes, seed)(params_b)
-    traj = run_trajectory(mcfg, params_b, n_episodes, seed) if with_traj else None
+def run_eval(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int):
+    """(summary over seeds, stacked states of seed 0's deterministic policy on layout 0: the
+    GIF's episode) of one evaluation: the deterministic policy's metrics, and the stochastic
+    policy's with the prefix ``stochastic_``. It runs on one device (``sharding.on_one_device``)."""
+    det, sto, traj = evaluator(mcfg, n_episodes, seed)(shd.on_one_device(params_b))
     summ = summarize(host(det))
     summ.update({f"stochastic_{k}": v for k, v in summarize(host(sto)).items()})
     return summ, traj
-
-
-def run_trajectory(mcfg: MAPPOConfig, params_b, n_episodes: int, seed: int):
-    """Stacked states of seed 0's deterministic policy on evaluation layout 0 (the GIF's episode)."""
-    return evaluator(mcfg, n_episodes, seed, trajectory=True)(shd.on_one_device(params_b))
 
 
 OUTPUTS = ("metrics.csv", "evals.csv", "results.json", "reward_curve.png", "rollout.gif")
@@ -294,7 +286,7 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
                  f"{episodes}")
         if rcfg.eval_every and done_updates % rcfg.eval_every == 0 and done_updates < total:
             bar.line(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds))
-            summ, _ = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
+            summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
             evals.append({"update": done_updates, "env_steps": int(last[0]["env_steps"]), **summ})
             evaluated_at = done_updates
             if tb is not None:
@@ -313,11 +305,10 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
     prior = evals[-1] if evaluated_at == done_updates else None
     if prior is None:
         log(_eval_notice(mcfg, rcfg.eval_episodes, rcfg.eval_seed, rcfg.seeds, final=True))
-        summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed, with_traj=rcfg.gif)
-    else:
+        summ, traj = run_eval(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed)
+    else:  # ``traj`` is that evaluation's
         log(f"final evaluation: the evaluation after update {done_updates} (the same parameters)")
         summ = {k: v for k, v in prior.items() if k not in ("update", "env_steps")}
-        traj = run_trajectory(mcfg, state.params, rcfg.eval_episodes, rcfg.eval_seed) if rcfg.gif else None
     env_steps = int(host(state.env_steps)[0])
     evals = [e for e in evals if e["update"] != done_updates]
     evals.append({"update": done_updates, "env_steps": env_steps, **summ})
