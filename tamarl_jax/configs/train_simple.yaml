@@ -1,11 +1,12 @@
 # Default TA-MAPPO run on the simple scenario (4 arms, 4 targets, with its entanglement pressure),
 # sized for a 2-core CPU: 2 seeds x 64 envs x 8 transitions per update, each action held for the
 # 4 control steps of a schedule step (2,048 env steps and arm transitions per seed and update, 8
-# minibatches of 256), the environment batch split over one host device per core (devices: auto),
-# stopped by its wall-clock budget of 7 minutes (compile included; the final evaluation and the
-# GIF follow, so the whole job stays within 10 minutes on a slow day). Holding each action for a
-# schedule step learned about 10 points more completion at equal env steps than acting at every
-# control step (docs/training.md). 64 envs rather than 8: the larger batch kept improving where the 8-env runs
+# epochs of 8 minibatches of 256), the environment batch split over one host device per core
+# (devices: auto), stopped by its wall-clock budget of 8 minutes (compile included; the final
+# evaluation and the GIF follow in about 70 s, so the whole job stays within 10 minutes).
+# Holding each action for a schedule step learned about 10 points more completion at equal env
+# steps than acting at every control step, and 8 epochs about 6 points more than 4
+# (docs/training.md). 64 envs rather than 8: the larger batch kept improving where the 8-env runs
 # stalled, and runs more env steps per second on this CPU (docs/training.md). lr 3e-4, not
 # Table 3's 1e-4 (docs/training.md compares 1e-4, 3e-4 and 1e-3). Initial log std -1, the widest
 # exploration that leaves the hold rule's work intact, and the discount per control step rather
@@ -20,7 +21,7 @@ mappo:
   rollout_len: 8
   action_repeat: 4
   num_updates: 4000
-  epochs: 4
+  epochs: 8
   minibatch_size: 256
   lr: 3.0e-4
   init_log_std: -1.0
@@ -55,5 +56,5 @@ run:
   eval_seed: 12345
   gif: true
   gif_frames: 40
-  max_wall_s: 420
+  max_wall_s: 480
   devices: auto
