@@ -17,7 +17,7 @@
 #                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
 #                              BUDGET s each (three processes share the GPU, so the budget may stop them first)
 #   bench/gpu_suite.sh sweep   learning per env step of variants of the CPU main job's config (2 seeds x 64 envs,
-#                              STEPS env steps per seed each, default about what the CPU trains in its 7 minutes
+#                              STEPS env steps per seed each, default about what the CPU trains in its 8 minutes
 #                              on a fast day; bench/sweep.py, BUDGET s in all)
 #   bench/gpu_suite.sh psweep  the same as sweep with each variant a separate process, PAR (4) at a time on the one GPU
 #                              (the CPU-shaped runs leave most of the GPU idle), each with a GPU memory share of
@@ -150,12 +150,12 @@ long | ablate)
   trap - EXIT INT TERM
   ;;
 sweep)
-  STEPS=${STEPS:-327680}; BUDGET=${BUDGET:-480}
+  STEPS=${STEPS:-552960}; BUDGET=${BUDGET:-480}
   VARIANTS=${VARIANTS:-"base;action_repeat=1,rollout_len=32,minibatch_size=1024;action_repeat=8,rollout_len=4,minibatch_size=128;action_repeat=4,rollout_len=4,minibatch_size=128;action_repeat=2,rollout_len=16,minibatch_size=512;lr=1e-3;clip_eps=0.2;ent_coef=0.003;gae_lambda=0.9"}
   sweep sweep simple 60
   ;;
 psweep)
-  STEPS=${STEPS:-327680}; BUDGET=${BUDGET:-570}; PAR=${PAR:-4}; CONFIG=${CONFIG:-simple}
+  STEPS=${STEPS:-552960}; BUDGET=${BUDGET:-570}; PAR=${PAR:-4}; CONFIG=${CONFIG:-simple}
   VARIANTS=${VARIANTS:-"base;action_repeat=1,rollout_len=32,minibatch_size=1024;action_repeat=8,rollout_len=4,minibatch_size=128;action_repeat=4,rollout_len=4,minibatch_size=128;action_repeat=2,rollout_len=16,minibatch_size=512;lr=1e-3;clip_eps=0.2;ent_coef=0.003;gae_lambda=0.9"}
   export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-$(awk "BEGIN {print 0.9 / $PAR}")} OUT STEPS BUDGET CONFIG PY
   export PSWEEP_START=$(date +%s)

@@ -61,8 +61,7 @@ class StubEnv:
         t = state.pipeline_state.t + 1
         done = (t >= EP_LEN).astype(jnp.float32)
         reward = jnp.stack([jnp.where(t == self.nan_at, jnp.nan, t), 10 * t]).astype(jnp.float32)
-        s = self._state(t, state.pipeline_state.key, reward, done, done * self.truncate)
-        return s.replace(info={**state.info, **s.info})  # keeps the wrappers' keys, as brax envs do
+        return self._state(t, state.pipeline_state.key, reward, done, done * self.truncate)
 
 
 def _rollout(algo, truncate, time_limit="terminal"):

@@ -109,6 +109,7 @@ class EnvBatch:
                 a, info = execute(act, cur)
                 g = discount(cur)
                 new = self.venv.step(cur, a)
+                new = new.replace(info={**cur.info, **new.info})  # an env may drop the wrappers' keys
                 keep = lambda x, old: jnp.where(jnp.reshape(live, live.shape + (1,) * (x.ndim - live.ndim)), x, old)
                 reward = reward + jnp.where(live[:, None], disc[:, None] * new.info["arm_rewards"], 0.0)
                 return (jax.tree.map(keep, new, cur), reward, jnp.where(live, disc * g, disc)), (info, live)

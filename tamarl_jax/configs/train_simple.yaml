@@ -2,8 +2,9 @@
 # sized for a 2-core CPU: 2 seeds x 64 envs x 8 transitions per update, each action held for the
 # 4 control steps of a schedule step (2,048 env steps and arm transitions per seed and update, 8
 # epochs of 8 minibatches of 256), the environment batch split over one host device per core
-# (devices: auto), stopped by its wall-clock budget of 8 minutes (compile included; the final
-# evaluation and the GIF follow in about 70 s, so the whole job stays within 10 minutes).
+# (devices: auto), stopped by its wall-clock budget of 7.5 minutes (compile included; the final
+# evaluation and the GIF follow, about 70 s on a fast day, so that the whole job stays within 10
+# minutes on a day that runs 1.5 times slower).
 # Holding each action for a schedule step learned about 10 points more completion at equal env
 # steps than acting at every control step, and 8 epochs about 6 points more than 4
 # (docs/training.md). 64 envs rather than 8: the larger batch kept improving where the 8-env runs
@@ -56,5 +57,5 @@ run:
   eval_seed: 12345
   gif: true
   gif_frames: 40
-  max_wall_s: 480
+  max_wall_s: 450
   devices: auto
