@@ -22,7 +22,8 @@
 #   bench/gpu_suite.sh psweep  the same as sweep with each variant a separate process, PAR (4) at a time on the one GPU
 #                              (the CPU-shaped runs leave most of the GPU idle), each with a GPU memory share of
 #                              0.9 / PAR; a variant still training 120 s before BUDGET s have passed since the
-#                              first started stops there and is evaluated; JSON and log per variant ($OUT/psweep_I.*)
+#                              first started stops there and is evaluated; JSON and log per variant ($OUT/psweep_I.*);
+#                              CONFIG (simple) and EVAL_EVERY (60 updates) choose the base config and the evaluations
 #   bench/gpu_suite.sh scheduler  TA-MAPPO with the greedy rule and with the learned scheduler at equal env steps
 #                              (tamarl_jax/configs/train_simple_gpu.yaml, STEPS env steps per seed each; bench/sweep.py)
 # Results go to $OUT (default ./gpu_out): JSON and log per benchmark; metrics.csv,
@@ -163,7 +164,7 @@ psweep)
   xargs -P "$PAR" -d '\n' -n 1 bash -c '
     i=${1%%$(printf "\t")*}; v=${1#*$(printf "\t")}
     left=$((BUDGET - $(date +%s) + PSWEEP_START)); [ "$left" -gt 240 ] || { echo "variant $i ($v): no time left"; exit 0; }
-    timeout -k 30 "$left" "$PY" bench/sweep.py --config "$CONFIG" --steps "$STEPS" --eval-every 60 --variants "$v" \
+    timeout -k 30 "$left" "$PY" bench/sweep.py --config "$CONFIG" --steps "$STEPS" --eval-every "${EVAL_EVERY:-60}" --variants "$v" \
       --max-wall-s "$((left - 120))" --out "$OUT/psweep_$i.json" > "$OUT/psweep_$i.log" 2>&1
     echo "variant $i ($v): exit $?"; grep -E "updates,|completion det" "$OUT/psweep_$i.log" | tail -8 | cut -c1-300' _ \
     < "$OUT/psweep_variants.tsv"
