@@ -26,12 +26,13 @@ TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 # 33.3 % after 50; with clip 0.1, 35.4 / 52.1 % after 100 updates. The mean is 0 with no learning
 # (lr 1e-12: 0 / 0 % after 40 updates).
 UPDATES = 40  # 20,480 env steps
-# The suite compiles at LLVM optimisation level 0 (tests/conftest.py), which compiles these two
-# programs no faster but runs them about 4.5 times slower (the tiny env's step: 386 against
-# 1,858 env steps/s, 2-core CPU): at level 0 its 20,480 training steps alone would take about as
-# long as the compiles, so its training chunk and its evaluation (and the initial state) are
-# compiled at full optimisation, a per-program XLA option.
-FULL_OPT = {"xla_backend_optimization_level": 3}
+# The suite compiles at LLVM optimisation level 0 (tests/conftest.py), which runs these two
+# programs about 4.5 times slower than full optimisation (the tiny env's step: 386 against 1,858
+# env steps/s, 2-core CPU): at level 0 its 20,480 training steps alone would take about as long as
+# the compiles. So its initial state, training chunk and evaluation are compiled at level 1, a
+# per-program XLA option: they run as fast as at level 3 and compile about a quarter faster
+# (chunk 35 against 48 s, evaluation 21 against 27 s; training 20.7 against 20.4 s).
+FULL_OPT = {"xla_backend_optimization_level": 1}
 
 
 def test_short_training_beats_a_random_policy():

@@ -1,8 +1,12 @@
 # One-hour TA-MAPPO run on the simple scenario (with its entanglement pressure) for a 2-core CPU:
 # tamarl_jax/configs/train_simple.yaml (init log std -1, discount per control step, actions held for a
-# schedule step, one host device per core) with 3 seeds and
+# schedule step, one host device per core) with 3 seeds, 4 epochs (8 plateaued lower over an
+# hour), the learning rate annealed linearly to 0 over 1,400 updates (about what the hour
+# trains on this CPU: 88 % deterministic completion at 2.79M env steps per seed; the constant
+# rate, on slower code, reached 78 % at 1.50M, level with this run at equal env steps) and
 # a wall-clock budget of 57.5 minutes (compile included), so that the run with its final
-# evaluation and GIF stays within an hour (docs/training.md has its curves).
+# evaluation and GIF stays within an hour (docs/training.md has its curves). On a slower day
+# the budget stops it before the rate has reached 0.
 algo: ta_mappo
 scenario: simple
 env: {}
@@ -10,7 +14,8 @@ mappo:
   num_envs: 64
   rollout_len: 8
   action_repeat: 4
-  num_updates: 20000
+  num_updates: 1400
+  lr_schedule: linear
   epochs: 4
   minibatch_size: 256
   lr: 3.0e-4
