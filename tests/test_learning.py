@@ -21,10 +21,11 @@ TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 # policy, which the test evaluates as its random baseline (the same compiled evaluation as the
 # trained one). The trained policies' completion depends on the compiled program's rounding
 # (training amplifies it), so the test takes the mean of the deterministic and stochastic
-# policies. Measured (2-core CPU, JAX 0.10.2, another job sharing the cores), deterministic /
-# stochastic: 43.8 / 20.8 % after 30 updates, 43.8 / 39.6 % after 40 (alone on the cores), 47.9 /
-# 33.3 % after 50; with clip 0.1, 35.4 / 52.1 % after 100 updates. The mean is 0 with no learning
-# (lr 1e-12: 0 / 0 % after 40 updates).
+# policies. Measured (2-core CPU, JAX 0.10.2), deterministic / stochastic: 18.8 / 35.4 % after
+# the 40 updates as the test compiles them (level 1, below); at level 3, 45.8 / 45.8 % after 40,
+# and, another job sharing the cores, 43.8 / 20.8 % after 30 and 47.9 / 33.3 % after 50; with
+# clip 0.1, 35.4 / 52.1 % after 100 updates. The mean is 0 with no learning (lr 1e-12: 0 / 0 %
+# after 40 updates at level 1).
 UPDATES = 40  # 20,480 env steps
 # The suite compiles at LLVM optimisation level 0 (tests/conftest.py), which runs these two
 # programs about 4.5 times slower than full optimisation (the tiny env's step: 386 against 1,858
@@ -32,7 +33,7 @@ UPDATES = 40  # 20,480 env steps
 # the compiles. So its initial state, training chunk and evaluation are compiled at level 1, a
 # per-program XLA option: they run as fast as at level 3 and compile about a quarter faster
 # (chunk 35 against 48 s, evaluation 21 against 27 s; training 20.7 against 20.4 s).
-FULL_OPT = {"xla_backend_optimization_level": 1}
+COMPILE_OPTIONS = {"xla_backend_optimization_level": 1}
 
 
 def test_short_training_beats_a_random_policy():
@@ -42,11 +43,11 @@ def test_short_training_beats_a_random_policy():
                                lr=1e-3, epochs=4, hidden=(64, 64), clip_eps=0.2)
     rcfg = dataclasses.replace(rcfg, seeds=1)
     built = build(mcfg)
-    # the product's init, evaluation and training chunk, re-jitted with FULL_OPT (``__wrapped__``:
-    # the function under the product's jax.jit)
-    evaluate = jax.jit(evaluator(mcfg, 16, 12345).__wrapped__, compiler_options=FULL_OPT)
-    chunk = jax.jit(jax.vmap(lambda ts: built.trainer.train_chunk(ts, UPDATES)), compiler_options=FULL_OPT)
-    state = jax.jit(built.init.__wrapped__, compiler_options=FULL_OPT)(seed_keys(rcfg))
+    # the product's init, evaluation and training chunk, re-jitted with COMPILE_OPTIONS
+    # (``__wrapped__``: the function under the product's jax.jit)
+    evaluate = jax.jit(evaluator(mcfg, 16, 12345).__wrapped__, compiler_options=COMPILE_OPTIONS)
+    chunk = jax.jit(jax.vmap(lambda ts: built.trainer.train_chunk(ts, UPDATES)), compiler_options=COMPILE_OPTIONS)
+    state = jax.jit(built.init.__wrapped__, compiler_options=COMPILE_OPTIONS)(seed_keys(rcfg))
     # the untrained policy: a random one (its stochastic policy samples actions around tanh(0))
     _, sto0, _ = evaluate(state.params)
     random_completion = float(np.mean(sto0["completion_rate"]))
