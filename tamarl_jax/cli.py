@@ -13,6 +13,17 @@ ALGOS = ("mappo", "ta_mappo", "happo", "hatrpo", "maddpg", "ta_maddpg", "masac",
          "maac", "ta_maac", "facmac", "ta_facmac")
 BASELINES = ("reach", "no_cross", "shape_check")  # envs.scripted.BASELINES, repeated so that parsing does not import JAX
 SAFETY_MODES = ("off", "monitor", "active")  # safety.MODES, likewise
+SAFETY_CONSTRAINTS = ("tp", "pairs", "none")  # safety.CONSTRAINTS, likewise
+
+
+def _backup_tau(text):
+    """--backup-tau: 'none' (no backup stage) or a number (its range is checked by SafetyConfig)."""
+    if text == "none":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--backup-tau must be a number in (0, 10) or 'none', got {text!r}") from None
 
 
 def _positive_or_auto(name):
@@ -47,7 +58,8 @@ def parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train several seeds under vmap, checkpointing between chunks")
     t.add_argument("--config", default="simple",
                    help="training YAML path, or the name of a shipped config: simple (default), simple_hour, "
-                        "simple_full (TA-MAPPO's full configuration), simple_gpu, medium_gpu, complex_gpu, tiny")
+                        "simple_hour_backup (the same behind the safety layer's backup stage), simple_full "
+                        "(TA-MAPPO's full configuration), simple_gpu, medium_gpu, complex_gpu, tiny")
     t.add_argument("--algo", choices=ALGOS, help="override the config's algo")
     t.add_argument("--seeds", type=_positive("--seeds"), help="number of seeds trained together")
     t.add_argument("--steps", type=_positive("--steps"),
@@ -81,8 +93,14 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--step", type=int, help="update of the checkpoint to evaluate (default: the latest, or the step folder's)")
     e.add_argument("--out", help="write the evaluation JSON here")
     e.add_argument("--safety", choices=SAFETY_MODES,
-                   help="safety-layer mode of a --policy evaluation (default monitor: the intervention rate is "
-                        "reported, the actions unchanged); a checkpoint is evaluated with its run's layer")
+                   help="safety-layer mode: of a --policy evaluation (default monitor: the intervention rate is "
+                        "reported, the actions unchanged), or of a --checkpoint evaluation in place of its run's "
+                        "(default: the run's layer), e.g. active to put a policy trained without the layer behind it")
+    e.add_argument("--safety-constraint", choices=SAFETY_CONSTRAINTS,
+                   help="the layer's projection (safety.constraint): tp, pairs, or none (the backup stage alone)")
+    e.add_argument("--backup-tau", type=_backup_tau, default=argparse.SUPPRESS,
+                   help="the layer's backup bound on |Lk| (safety.backup_tau), a number in (0, 10), or 'none' (no "
+                        "backup stage)")
     c = sub.add_parser("compare", help="plot finished runs side by side: learning curves and final metrics with 95 %% confidence intervals over seeds")
     c.add_argument("runs", nargs="+", help="run directories written by tamarl train")
     c.add_argument("--labels", help="comma-separated legend labels, one per run (default: directory names)")
@@ -139,18 +157,20 @@ def main(argv: list[str] | None = None) -> int:
         else:
             from tamarl_jax.train.runner import evaluate_checkpoint, evaluate_baseline
 
+            layer = {k: v for k, v in (("mode", args.safety), ("constraint", args.safety_constraint)) if v is not None}
+            if hasattr(args, "backup_tau"):  # given ('none' is a value: no backup stage)
+                layer["backup_tau"] = args.backup_tau
             if args.policy:
                 if args.step is not None:
                     raise TrainConfigError("--step selects a checkpoint of a run: use it with --checkpoint, not --policy")
+                from tamarl_jax.safety import SafetyConfig
+
                 res = evaluate_baseline(args.policy, args.scenario, args.episodes or 32,
                                         12345 if args.seed is None else args.seed, log=lambda s: print(s, flush=True),
-                                        safety=args.safety or "monitor")
+                                        safety=SafetyConfig(**{"mode": "monitor", **layer}))
             else:
-                if args.safety is not None:
-                    raise TrainConfigError("--safety sets the layer of a --policy evaluation; a checkpoint is "
-                                           "evaluated with its run's safety config")
                 res = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed, log=lambda s: print(s, flush=True),
-                                          step=args.step)
+                                          step=args.step, safety=layer)
             if args.out:
                 os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
                 with open(args.out, "w") as f:

@@ -167,7 +167,20 @@ def test_cli_train_and_eval_end_to_end(tmp_path, capsys, short_tiny):
         assert main(["eval", "--checkpoint", *where, "--out", str(ev)]) == 0
         evals.append(json.loads(ev.read_text()))
     assert all(e["update"] == 2 and e["eval_reward"] == fe["eval_reward"]["per_seed"] for e in evals)
+    assert evals[0]["safety"]["mode"] == "off" and "backup_rate" not in evals[0]
     assert "completion" in capsys.readouterr().out
+    # the same checkpoint behind the layer's backup stage alone: in these 3-step episodes no pair
+    # comes near |Lk| = 0.45, so the stage never acts, the metrics are the run's own and the
+    # layer's rates are added at 0
+    ev = tmp_path / "eval_backup.json"
+    assert main(["eval", "--checkpoint", str(out), "--safety", "active", "--safety-constraint", "none",
+                 "--backup-tau", "0.45", "--out", str(ev)]) == 0
+    eb = json.loads(ev.read_text())
+    assert (eb["safety"]["mode"], eb["safety"]["constraint"], eb["safety"]["backup_tau"]) == ("active", "none", 0.45)
+    assert eb["backup_rate"] == [0.0, 0.0] and eb["intervention_rate"] == [0.0, 0.0]
+    np.testing.assert_allclose(eb["eval_reward"], fe["eval_reward"]["per_seed"], rtol=1e-5)
+    assert eb["completion_rate"] == fe["completion_rate"]["per_seed"]
+    assert "safety layer active, constraint none, backup at 0.45" in capsys.readouterr().out
     assert main(["eval", "--checkpoint", str(out), "--step", "1"]) == 2
     err = capsys.readouterr().err
     assert "no checkpoint of update 1 in" in err and "it holds updates [2]" in err
@@ -247,6 +260,13 @@ def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
     assert not (tmp_path / "empty" / "checkpoints").exists()
     assert main(["eval", "--policy", "reach", "--step", "3"]) == 2
     assert "--step selects a checkpoint of a run" in capsys.readouterr().err
+    assert main(["eval", "--policy", "reach", "--backup-tau", "20"]) == 2
+    assert "safety.backup_tau must be null (off) or a number in (0, 10), got 20.0" in capsys.readouterr().err
+    assert main(["eval", "--policy", "reach", "--safety-constraint", "none", "--backup-tau", "none"]) == 2
+    assert 'safety.backup_tau must be set (a number in (0, 10)) with constraint "none"' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["eval", "--policy", "reach", "--backup-tau", "high"])
+    assert "--backup-tau must be a number in (0, 10) or 'none', got 'high'" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

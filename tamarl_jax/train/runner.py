@@ -361,12 +361,14 @@ def evaluate_baseline(policy: str, scenario: str, episodes: int, seed: int,
 
     scfg = SafetyConfig(mode=safety) if isinstance(safety, str) else safety
     env, pol = make_baseline(policy, scenario)
-    log(f"evaluating {policy} on {scenario}: {episodes} layouts (seed {seed}), safety layer {scfg.mode}, compiling ...")
+    log(f"evaluating {policy} on {scenario}: {episodes} layouts (seed {seed}), safety layer {_layer_words(scfg)}, "
+        "compiling ...")
     t = time.perf_counter()
     summ = summarize(evaluate_scripted(env, pol, episodes, seed, scfg))
     for line in summary_lines(summ, f"{policy} on {scenario} ({time.perf_counter() - t:.0f} s):"):
         log(line)
-    return {"policy": policy, "scenario": scenario, "episodes": episodes, "eval_seed": seed, "safety": scfg.mode, **summ}
+    return {"policy": policy, "scenario": scenario, "episodes": episodes, "eval_seed": seed, "safety": dataclasses.asdict(scfg),
+            **summ}
 
 
 def checkpoint_location(path: str, step: int | None = None) -> tuple[str, int]:
@@ -398,21 +400,38 @@ def checkpoint_location(path: str, step: int | None = None) -> tuple[str, int]:
 
 
 def evaluate_checkpoint(directory: str, episodes: int | None = None, seed: int | None = None,
-                        log: Callable[[str], None] = print, step: int | None = None) -> dict:
+                        log: Callable[[str], None] = print, step: int | None = None,
+                        safety: dict | None = None) -> dict:
     """Evaluate one checkpoint of a run (see ``checkpoint_location`` for the path forms; default
-    the latest) on ``episodes`` layouts of seed ``seed`` (default: the run's)."""
+    the latest) on ``episodes`` layouts of seed ``seed`` (default: the run's), through the run's
+    safety layer or, where ``safety`` gives fields of ``SafetyConfig`` (e.g. ``{"mode":
+    "active", "constraint": "none", "backup_tau": 0.45}``), the run's layer with those fields
+    replaced: a policy trained without the layer evaluated behind it. The result records the
+    layer evaluated (``safety``)."""
     ck_dir, step = checkpoint_location(directory, step)
     meta = ckpt.restore_meta(ck_dir, step)
     mcfg, rcfg = from_dict(meta["config"])
     b = build(mcfg)
     keys = seed_keys(rcfg)
     state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step, b.shardings(keys, 1))
+    if safety:
+        mcfg = dataclasses.replace(mcfg, safety=dataclasses.replace(mcfg.safety, **safety))
     n = episodes or rcfg.eval_episodes
     s = rcfg.eval_seed if seed is None else seed
-    log(f"checkpoint of update {step} in {ck_dir}; " + _eval_notice(mcfg, n, s, rcfg.seeds))
+    layer = mcfg.safety.for_evaluation()
+    log(f"checkpoint of update {step} in {ck_dir}; safety layer {_layer_words(layer)}; "
+        + _eval_notice(mcfg, n, s, rcfg.seeds))
     t = time.perf_counter()
     summ, _ = run_eval(mcfg, state.params, n, s)
     for line in summary_lines(summ, f"{mcfg.algo} on {mcfg.scenario}, update {step} ({time.perf_counter() - t:.0f} s): "
                                     f"{n} layouts (seed {s}) x {rcfg.seeds} seeds, mean +- std over seeds"):
         log(line)
-    return {"update": step, "episodes": n, "eval_seed": s, **summ}
+    return {"update": step, "episodes": n, "eval_seed": s, "safety": dataclasses.asdict(layer), **summ}
+
+
+def _layer_words(layer: SafetyConfig) -> str:
+    """The safety layer of an evaluation in a few words (mode, constraint, backup bound)."""
+    if not layer.enabled:
+        return "off"
+    backup = "no backup stage" if layer.backup_tau is None else f"backup at {layer.backup_tau:g}"
+    return f"{layer.mode}, constraint {layer.constraint}, {backup}"
