@@ -19,7 +19,10 @@ from tamarl_jax.algos.replay import Replay, mixed_counts, sample_mixed
 from tamarl_jax.envs.point_mass import PointMassEnv
 from tamarl_jax.topology import dynamic_discount
 
-FULL_OPT = {"xla_backend_optimization_level": 3}  # see tests/test_learning.py
+# The learning tests' programs run 200 updates, which at the suite's LLVM level 0 (tests/conftest.py)
+# would run several times slower; at level 1 they run as fast as at level 3 and compile faster
+# (2-core CPU: MAAC 49 against 61 s, QDDPG 24 against 36 s per test; see tests/test_learning.py).
+COMPILE_OPTIONS = {"xla_backend_optimization_level": 1}
 
 
 # ---------------------------------------------------------------- replay and the dual pool
@@ -261,7 +264,9 @@ def _evaluate(tr, env, params, n=64, seed=5):
 def test_each_algorithm_learns_the_point_mass_task_and_resumes_exactly(tmp_path, algo):
     """200 updates (8,000 env steps, 1,000 gradient steps) from a seed. Measured (2-core CPU),
     mean return of 64 deterministic episodes: untrained -21.0 (the arms stay put), uniform
-    random actions -29.8; trained MADDPG -6.2, MASAC -6.5, QDDPG -5.8, MAAC -7.2, FACMAC -15.4."""
+    random actions -29.8; trained, as compiled here (level 1), TA-MADDPG -7.1, TA-MASAC -6.7,
+    QDDPG -5.9, MAAC -7.2, FACMAC -17.6 (at level 3: QDDPG -5.9, MAAC -7.2, FACMAC -15.4; the
+    trained return depends on the program's rounding, which training amplifies)."""
     from tamarl_jax.train import checkpoint as ckpt
 
     env = PointMassEnv()
@@ -269,9 +274,9 @@ def test_each_algorithm_learns_the_point_mass_task_and_resumes_exactly(tmp_path,
                                       risky_buffer_size=1000, learning_starts=400, actor_lr=1e-3, critic_lr=1e-3,
                                       hidden=(64, 64), critic_hidden=(64, 64), attention_embed=32, tau=0.01)
     tr = OP.make_train(cfg, env)
-    ts0 = jax.jit(tr.init, compiler_options=FULL_OPT)(jax.random.PRNGKey(0))
+    ts0 = jax.jit(tr.init, compiler_options=COMPILE_OPTIONS)(jax.random.PRNGKey(0))
     before = _evaluate(tr, env, ts0.params)
-    chunk = jax.jit(lambda t: tr.train_chunk(t, 100), compiler_options=FULL_OPT)
+    chunk = jax.jit(lambda t: tr.train_chunk(t, 100), compiler_options=COMPILE_OPTIONS)
     ts1, m1 = chunk(ts0)
     ts2, m2 = chunk(ts1)
     after = _evaluate(tr, env, ts2.params)
