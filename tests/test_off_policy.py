@@ -20,8 +20,9 @@ from tamarl_jax.envs.point_mass import PointMassEnv
 from tamarl_jax.topology import dynamic_discount
 
 # The learning tests' programs run 200 updates, which at the suite's LLVM level 0 (tests/conftest.py)
-# would run several times slower; at level 1 they run as fast as at level 3 and compile faster
-# (2-core CPU: MAAC 49 against 61 s, QDDPG 24 against 36 s per test; see tests/test_learning.py).
+# would run several times slower; at level 1 the whole test takes less than at level 3 (2-core CPU,
+# alone: MAAC 49 against 61 s, QDDPG 24 against 36 s; compile and run not timed apart here, see
+# tests/test_learning.py for that split on the arms task).
 COMPILE_OPTIONS = {"xla_backend_optimization_level": 1}
 
 
