@@ -13,7 +13,8 @@ episode takes the task's arm at the window's end (the last ``--last`` control st
 For near and far it also reports the tip's mean speed over those steps (mm/s), the arm's
 smallest surface gap to another arm and to an obstacle at the end (mm), and whether the target
 lies nearer another arm's mount than the arm's own (a neighbour-sector target), all in the
-JSON (``--out``). docs/training.md quotes it for the one-hour policy.
+JSON (``--out``). docs/training.md quotes it for the one-hour policy; tests/test_unfinished.py
+checks the sorting on constructed episodes.
 
     python bench/unfinished.py --checkpoint RUN --episodes 64 [--seed-index 0] [--out unfinished.json]
 """
@@ -33,22 +34,20 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bench.common import hardware, write_json  # noqa: E402
 from tamarl_jax.envs.arms_env import eval_layouts  # noqa: E402
 from tamarl_jax.train.evaluate import _episode_fn, _hold, _policy  # noqa: E402
-from tamarl_jax.train.runner import build, checkpoint_location, ckpt, from_dict, host, seed_keys, shd  # noqa: E402
+from tamarl_jax.train import sharding as shd  # noqa: E402
+from tamarl_jax.train.runner import host, restore_run  # noqa: E402
 
 WORKING_SHARE = 0.1  # share of the last steps with the tip held within tolerance that counts as being worked
 NEAR_TOLERANCES = 2.0  # a tip within this many tolerances of its target at the end is "near"
 
 
 def record(directory: str, n_episodes: int, seed_index: int):
-    """(env, layouts, final metrics, per-step records) of seed ``seed_index``'s deterministic
-    policy from the last checkpoint in ``directory`` on its ``n_episodes`` evaluation layouts."""
-    ck_dir, step = checkpoint_location(directory, None)
-    mcfg, rcfg = from_dict(ckpt.restore_meta(ck_dir, step)["config"])
+    """(env, layouts, final metrics, per-step records, the checkpoint's update) of seed
+    ``seed_index``'s deterministic policy from the last checkpoint in ``directory`` on its
+    ``n_episodes`` evaluation layouts, all as numpy arrays with the episode axis first."""
+    _, step, _, rcfg, b, state = restore_run(directory)
     if not 0 <= seed_index < rcfg.seeds:
         raise SystemExit(f"--seed-index must be in [0, {rcfg.seeds - 1}] for this run, got {seed_index}")
-    b = build(mcfg)
-    keys = seed_keys(rcfg)
-    state, _, _ = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step, b.shardings(keys, 1))
     params = jax.tree.map(lambda x: x[seed_index], shd.on_one_device(state.params))
     trainer, env = b.trainer, b.trainer.env
     layouts = eval_layouts(env, n_episodes, rcfg.eval_seed)
@@ -115,7 +114,7 @@ def main(argv=None) -> dict:
     stuck = [r for r in recs if r["kind"] in ("near", "far")]
     summary = {kind: sum(r["kind"] == kind for r in recs) for kind in ("waiting", "working", "near", "far")}
     summary.update(
-        incomplete_untangled_episodes=int(np.sum((metrics["completion_rate"] < 1.0) & (metrics["episode_entangled"] <= 0))),
+        incomplete_untangled_episodes=len({r["episode"] for r in recs}),
         episodes=args.episodes, checkpoint_step=int(step), unfinished=len(recs),
         neighbour_sector=sum(r["neighbour_sector"] for r in stuck),
         within_10mm_of_an_arm=sum(r["gap_to_arm_mm"] <= 10.0 for r in stuck),

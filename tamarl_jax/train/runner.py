@@ -399,6 +399,18 @@ def checkpoint_location(path: str, step: int | None = None) -> tuple[str, int]:
     return ck_dir, step
 
 
+def restore_run(directory: str, step: int | None = None):
+    """(checkpoint folder, update, algorithm config, run config, ``Built``, the train state of all
+    seeds restored onto one device) of one checkpoint of a run (see ``checkpoint_location`` for the path
+    forms; default the latest)."""
+    ck_dir, step = checkpoint_location(directory, step)
+    mcfg, rcfg = from_dict(ckpt.restore_meta(ck_dir, step)["config"])
+    b = build(mcfg)
+    keys = seed_keys(rcfg)
+    state, _, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step, b.shardings(keys, 1))
+    return ck_dir, step, mcfg, rcfg, b, state
+
+
 def evaluate_checkpoint(directory: str, episodes: int | None = None, seed: int | None = None,
                         log: Callable[[str], None] = print, step: int | None = None,
                         safety: dict | None = None) -> dict:
@@ -408,12 +420,7 @@ def evaluate_checkpoint(directory: str, episodes: int | None = None, seed: int |
     "active", "constraint": "none", "backup_tau": 0.45}``), the run's layer with those fields
     replaced: a policy trained without the layer evaluated behind it. The result records the
     layer evaluated (``safety``)."""
-    ck_dir, step = checkpoint_location(directory, step)
-    meta = ckpt.restore_meta(ck_dir, step)
-    mcfg, rcfg = from_dict(meta["config"])
-    b = build(mcfg)
-    keys = seed_keys(rcfg)
-    state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step, b.shardings(keys, 1))
+    ck_dir, step, mcfg, rcfg, _, state = restore_run(directory, step)
     if safety:
         mcfg = dataclasses.replace(mcfg, safety=dataclasses.replace(mcfg.safety, **safety))
     n = episodes or rcfg.eval_episodes
