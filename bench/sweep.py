@@ -2,7 +2,7 @@
 
 Each variant is the config with some fields replaced (the algorithm's fields by name: ``mappo``
 or ``offpolicy``; ``run``, ``scheduler`` and ``safety`` fields as ``run.<name>``,
-``scheduler.<name>``, ``safety.<name>``; values parsed as YAML; ``algo=<name>`` first switches
+``scheduler.<name>``, ``safety.<name>``; the scenario's top-level fields as ``env.<name>``; values parsed as YAML; ``algo=<name>`` first switches
 the algorithm, its section of the config file then applying), trained for ``--steps`` env steps
 per seed with the same seeds, and evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints
 the deterministic and stochastic evaluation completion and entanglement of every variant at
@@ -65,7 +65,7 @@ def _number(text: str):
 def parse_variant(text: str, mcfg, rcfg, config: str | None = None):
     """(name, algorithm config, RunConfig) of one ``field=value,...`` variant ("base": unchanged);
     an ``algo=<name>`` part reloads ``config`` with that algorithm first."""
-    m, r = {}, {}
+    m, r, env_o = {}, {}, {}
     nested = {"scheduler": {}, "safety": {}}
     parts = [p.strip() for p in split_top(text) if p.strip() and p.strip() != "base"]
     for part in [p for p in parts if p.startswith("algo=")]:
@@ -80,6 +80,9 @@ def parse_variant(text: str, mcfg, rcfg, config: str | None = None):
         section, _, name = field.partition(".")
         if name and section == "run":
             target, obj, field = r, rcfg, name
+        elif name and section == "env":
+            env_o[name] = value  # checked when the variant's environment is built
+            continue
         elif name and section in nested:
             target, obj, field = nested[section], getattr(mcfg, section), name
         else:
@@ -87,6 +90,8 @@ def parse_variant(text: str, mcfg, rcfg, config: str | None = None):
         if not hasattr(obj, field):
             raise SystemExit(f"--variants: unknown field {field!r} of {type(obj).__name__}")
         target[field] = value
+    if env_o:
+        m["env_overrides"] = {**mcfg.env_overrides, **env_o}
     for section, fields in nested.items():
         if fields:
             m[section] = dataclasses.replace(getattr(mcfg, section), **fields)

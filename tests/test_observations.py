@@ -78,3 +78,46 @@ def test_global_state_carries_targets_allocation_held_and_topology(stepped):
     act = np.asarray(ob.active)
     np.testing.assert_allclose(obst[act, :3], np.asarray(ob.center)[act] / L, atol=1e-6)
     np.testing.assert_array_equal(obst[~act], 0.0)
+
+
+def test_closest_nodes_of_constructed_arms():
+    """Arm 0 hangs straight down from the origin, arm 1 leans from 15 cm away until its tip is
+    2 cm from arm 0's tip, arm 2 hangs straight 50 cm away (every node pair at its depth is
+    equally far: the tie goes to the base nodes)."""
+    from tamarl_jax.envs.observations import closest_nodes
+
+    z = -0.05 * np.arange(11)
+    arm0 = np.stack([np.zeros(11), np.zeros(11), z], -1)
+    arm1 = np.stack([0.15 - 0.013 * np.arange(11), np.zeros(11), z], -1)
+    arm2 = np.stack([np.full(11, 0.5), np.zeros(11), z], -1)
+    x = jnp.asarray(np.stack([arm0, arm1, arm2]))
+    roll = (np.arange(3)[:, None] + np.arange(1, 3)[None, :]) % 3
+    out = np.asarray(closest_nodes(x, roll, 0.5)).reshape(3, 2, 5)
+    np.testing.assert_allclose(out[0, 0], [0.04, 0.0, 0.0, 1.0, 1.0], atol=1e-6)  # arm 0 -> arm 1: tips
+    np.testing.assert_allclose(out[1, 1], [-0.04, 0.0, 0.0, 1.0, 1.0], atol=1e-6)  # arm 1 -> arm 0
+    np.testing.assert_allclose(out[0, 1], [1.0, 0.0, 0.0, 0.0, 0.0], atol=1e-6)  # arm 0 -> arm 2: tie, bases
+    # arm 1 -> arm 2: the nearest pair is arm 1's base and arm 2's base (35 cm apart)
+    np.testing.assert_allclose(out[1, 0], [0.7, 0.0, 0.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_neighbour_closest_block_matches_a_brute_force_search(stepped):
+    env, s = stepped
+    ps = s.pipeline_state
+    env_c = make_env("simple", obs_neighbour_closest=True)
+    n, L = env.n_arms, env.p.length
+    assert env_c.observation_size == env.observation_size + 5 * (n - 1)
+    from tamarl_jax.envs.observations import local_observations
+
+    obs_c = np.asarray(local_observations(env_c, ps))
+    assert obs_c.shape == (n, env_c.observation_size)
+    i = env.observation_size - n - (n + 6)  # the new block follows the neighbours' tips
+    np.testing.assert_array_equal(obs_c[:, :i], np.asarray(s.obs)[:, :i])
+    np.testing.assert_array_equal(obs_c[:, i + 5 * (n - 1):], np.asarray(s.obs)[:, i:])
+    x = np.asarray(ps.rod.x, np.float64)
+    nn = x.shape[1]
+    for j in range(n):
+        for c, m in enumerate([(j + d) % n for d in range(1, n)]):
+            a, b = min(((a, b) for a in range(nn) for b in range(nn)), key=lambda ab: np.sum((x[m, ab[1]] - x[j, ab[0]]) ** 2))
+            got = obs_c[j, i + 5 * c: i + 5 * c + 5]
+            np.testing.assert_allclose(got[:3], (x[m, b] - x[j, a]) / L, atol=1e-6)
+            np.testing.assert_allclose(got[3:], [a / (nn - 1), b / (nn - 1)], atol=1e-6)

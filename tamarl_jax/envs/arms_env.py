@@ -112,7 +112,8 @@ class ArmsEnv(Env):
     def observation_size(self) -> int:
         """Per-arm observation dimension."""
         c = self.cfg
-        return O.local_size(c.n_arms, self.p.n_nodes, self.p.n_sections, c.obs_nodes, c.obs_obstacles, c.topology.aware)
+        return O.local_size(c.n_arms, self.p.n_nodes, self.p.n_sections, c.obs_nodes, c.obs_obstacles, c.topology.aware,
+                            c.obs_neighbour_closest)
 
     @property
     def global_state_size(self) -> int:

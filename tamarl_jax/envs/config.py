@@ -121,6 +121,8 @@ class EnvConfig:
     other arms, as in an engine compartment).
     ``concurrency`` caps the number of busy arms by eq. 27 (from the braid length, which is
     tracked whether or not the observation carries it).
+    ``obs_neighbour_closest``: each arm's observation also carries, per other arm, the closest
+    pair of nodes of the two centrelines (envs/observations.py).
     ``obs_time_left``: the global state carries the time left of the window (else that entry is 0:
     a learner that bootstraps at the window end must not see it).
     ``physics`` holds physics.RodParams overrides as sorted (field, value) pairs."""
@@ -136,6 +138,7 @@ class EnvConfig:
     obs_nodes: int = 5
     obs_obstacles: int = 2
     obs_time_left: bool = True
+    obs_neighbour_closest: bool = False
     concurrency: bool = False
     physics: tuple = ()
     obstacles: ObstacleConfig = ObstacleConfig()

@@ -11,6 +11,10 @@ Per arm j, the local observation is, in order:
   obstacles: the ``obs_obstacles`` nearest active spheres to the tip, each (centre - tip (3),
   radius), zeros where fewer exist,
   neighbours: every other arm's tip relative to this tip, in the order j+1, j+2, ... (mod N),
+  with ``obs_neighbour_closest``, per other arm m in the same order the closest pair of nodes
+  (x_j,a, x_m,b) of the two centrelines: x_m,b - x_j,a (3) and the node positions a / (n - 1),
+  b / (n - 1) along the arms (2), so an arm sees the body of a neighbour it reaches past and not
+  only its tip,
   agent id: one-hot of j,
 and, when ``topology.aware``, S_topo: the arm's Lk row (N), Wr_j, tanh(|Br| / c1), TP / (1 + TP),
 and the status one-hot (3).
@@ -28,10 +32,11 @@ def node_indices(n_nodes: int, obs_nodes: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(1, n_nodes - 1, obs_nodes)).astype(np.int32))
 
 
-def local_size(n_arms: int, n_nodes: int, n_sections: int, obs_nodes: int, obs_obstacles: int, aware: bool) -> int:
+def local_size(n_arms: int, n_nodes: int, n_sections: int, obs_nodes: int, obs_obstacles: int, aware: bool,
+               neighbour_closest: bool = False) -> int:
     """Length of one arm's observation vector."""
     k = len(node_indices(n_nodes, obs_nodes))
-    size = 6 * k + 4 * n_sections + 7 + 4 * obs_obstacles + 3 * (n_arms - 1) + n_arms
+    size = 6 * k + 4 * n_sections + 7 + 4 * obs_obstacles + (8 if neighbour_closest else 3) * (n_arms - 1) + n_arms
     return size + (n_arms + 6 if aware else 0)
 
 
@@ -82,10 +87,26 @@ def local_observations(env, s) -> jax.Array:
     if n > 1:
         roll = (np.arange(n)[:, None] + np.arange(1, n)[None, :]) % n
         parts.append(((tip[roll] - tip[:, None]) / L).reshape(n, -1))
+        if cfg.obs_neighbour_closest:
+            parts.append(closest_nodes(s.rod.x, roll, L))
     parts.append(jnp.eye(n, dtype=tip.dtype))
     if cfg.topology.aware:
         parts.append(_topo_block(s.topo, n, cfg.topology.c1))
     return jnp.concatenate(parts, axis=-1).astype(jnp.float32)
+
+
+def closest_nodes(x: jax.Array, roll: np.ndarray, length: float) -> jax.Array:
+    """(N, 5 (N - 1)): for arm j and each other arm m = roll[j, i], the closest pair of nodes
+    (a on arm j, b on arm m) of the centrelines ``x`` (N, n_nodes, 3) in m: (x_m,b - x_j,a) /
+    ``length`` (3), a / (n_nodes - 1), b / (n_nodes - 1). Ties go to the lowest a, then b."""
+    n, nn = x.shape[0], x.shape[1]
+    diff = x[roll][:, :, None, :, :] - x[:, None, :, None, :]  # (N, N-1, a, b, 3): x_m,b - x_j,a
+    d2 = jnp.sum(diff * diff, axis=-1).reshape(n, n - 1, nn * nn)
+    ab = jnp.argmin(d2, axis=-1)
+    a, b = ab // nn, ab % nn
+    rel = jnp.take_along_axis(diff.reshape(n, n - 1, nn * nn, 3), ab[..., None, None], axis=2)[:, :, 0] / length
+    pos = jnp.stack([a, b], axis=-1).astype(x.dtype) / (nn - 1)
+    return jnp.concatenate([rel, pos], axis=-1).reshape(n, -1)
 
 
 def global_size(n_arms: int, n_targets: int, n_nodes: int, obs_nodes: int, n_obstacles: int, aware: bool) -> int:
