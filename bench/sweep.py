@@ -2,9 +2,9 @@
 
 Each variant is the config with some fields replaced (the algorithm's fields by name: ``mappo``
 or ``offpolicy``; ``run``, ``scheduler`` and ``safety`` fields as ``run.<name>``,
-``scheduler.<name>``, ``safety.<name>``; the scenario's top-level fields as ``env.<name>``; values parsed as YAML; ``algo=<name>`` first switches
-the algorithm, its section of the config file then applying), trained for ``--steps`` env steps
-per seed with the same seeds, and evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints
+``scheduler.<name>``, ``safety.<name>``; the scenario's top-level fields as ``env.<name>``;
+values parsed as YAML; ``algo=<name>`` first switches the algorithm, its section of the config
+file then applying), trained for ``--steps`` env steps per seed with the same seeds, and evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints
 the deterministic and stochastic evaluation completion and entanglement of every variant at
 every evaluation, with the throughput, and writes them as JSON (``--out``) and CSV
 (``--csv``). The first variant is the reference: the table gives each variant's final

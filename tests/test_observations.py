@@ -117,7 +117,8 @@ def test_neighbour_closest_block_matches_a_brute_force_search(stepped):
     nn = x.shape[1]
     for j in range(n):
         for c, m in enumerate([(j + d) % n for d in range(1, n)]):
-            a, b = min(((a, b) for a in range(nn) for b in range(nn)), key=lambda ab: np.sum((x[m, ab[1]] - x[j, ab[0]]) ** 2))
+            pairs = [(a, b) for a in range(nn) for b in range(nn)]
+            a, b = min(pairs, key=lambda ab: np.sum((x[m, ab[1]] - x[j, ab[0]]) ** 2))
             got = obs_c[j, i + 5 * c: i + 5 * c + 5]
             np.testing.assert_allclose(got[:3], (x[m, b] - x[j, a]) / L, atol=1e-6)
             np.testing.assert_allclose(got[3:], [a / (nn - 1), b / (nn - 1)], atol=1e-6)
