@@ -76,11 +76,10 @@ def _per_update(rows: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.
 def _per_update_ci(rows: list[dict], key: str, reps: int = 2_000) -> tuple[np.ndarray, ...]:
     """(env steps, mean over seeds, lower, upper 95 % bootstrap bounds over seeds) of ``key`` per
     update, over the seeds with a finite value at that update."""
-    from tamarl_jax.train.stats import mean_ci
+    from tamarl_jax.train.stats import column_mean_ci
 
     steps, val = _seed_matrix(rows, key)
-    est = np.array([mean_ci(v[np.isfinite(v)], reps=reps) for v in val.T]).reshape(-1, 3)
-    return steps, est[:, 0], est[:, 1], est[:, 2]
+    return (steps, *column_mean_ci(val, reps=reps))
 
 
 def read_evals(path: str) -> list[dict]:
