@@ -7,8 +7,9 @@
 # a wall-clock budget of 57.5 minutes (compile included), so that the run with its final
 # evaluation and GIF stays within an hour (docs/training.md has its curves). On a slower day
 # the budget stops it before the rate has reached 0.
-# With this rate, PPO clip 0.2 or 8 epochs led early and ended lower; 256-256 hidden layers and
-# the neighbours' closest nodes in the observation ended lower in the hour (docs/training.md).
+# With this rate, PPO clip 0.2 or 8 epochs led early and ended lower; 256-256 hidden layers,
+# the neighbours' closest nodes in the observation and minibatch 512 ended lower in the hour
+# (docs/training.md).
 algo: ta_mappo
 scenario: simple
 env: {}
