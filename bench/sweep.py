@@ -4,8 +4,9 @@ Each variant is the config with some fields replaced (the algorithm's fields by 
 or ``offpolicy``; ``run``, ``scheduler`` and ``safety`` fields as ``run.<name>``,
 ``scheduler.<name>``, ``safety.<name>``; the scenario's top-level fields as ``env.<name>``;
 values parsed as YAML; ``algo=<name>`` first switches the algorithm, its section of the config
-file then applying), trained for ``--steps`` env steps per seed with the same seeds, and evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints
-the deterministic and stochastic evaluation completion and entanglement of every variant at
+file then applying), trained for ``--steps`` env steps per seed with the same seeds, and
+evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints the
+deterministic and stochastic evaluation completion and entanglement of every variant at
 every evaluation, with the throughput, and writes them as JSON (``--out``) and CSV
 (``--csv``). The first variant is the reference: the table gives each variant's final
 completion minus the reference's. Runs unchanged on CPU or GPU; on a GPU the config's shape (for
