@@ -71,12 +71,13 @@ def test_inextensible_limit_matches_elastica_shooting():
     assert res["load_parameter"] == pytest.approx(q, rel=1e-12)
     tx, tz = res["tip"][0] / L, res["tip"][1] / L
     # Measured relative differences: x 2.3e-11, z 3.5e-9 (residual compliance ~1e-10 of EI/L^2).
-    assert tx == pytest.approx(ref_x, rel=1e-4)
-    assert tz == pytest.approx(ref_z, rel=1e-4)
-    # Exactly rigid (infinite EA and kGA) gives the same elastica; measured ~1e-14 relative.
+    assert tx == pytest.approx(ref_x, rel=1e-8)
+    assert tz == pytest.approx(ref_z, rel=1e-8)
+    # Exactly rigid (infinite EA and kGA) gives the same elastica; measured 2.1e-14 (x) and 7.5e-15 (z)
+    # relative, round-off of the two solvers.
     rig = cantilever_bvp(L, R, E, E, RHO, G_ACC, axial_stiffness=math.inf, shear_stiffness=math.inf)
-    assert rig["tip"][0] / L == pytest.approx(ref_x, rel=1e-6)
-    assert rig["tip"][1] / L == pytest.approx(ref_z, rel=1e-6)
+    assert rig["tip"][0] / L == pytest.approx(ref_x, rel=1e-12)
+    assert rig["tip"][1] / L == pytest.approx(ref_z, rel=1e-12)
 
 
 def test_boundary_conditions_and_large_load_shape():

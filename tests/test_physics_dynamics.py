@@ -11,13 +11,14 @@ from tamarl_jax.physics import validate
 
 def test_closed_form_loads_and_hessian_match_finite_differences_float64():
     r = validate.force_check()  # forces/torques vs central differences of the energy; Hessian vs those of the forces
-    assert r["force_err"] < 1e-6 and r["torque_err"] < 1e-6, r
-    assert r["hessian_err"] < 1e-5, r  # measured 4e-8 .. 1e-7 (difference step 1e-6)
+    # measured 1.3e-11, 9.8e-11 and 2.6e-11 (difference step 1e-6: round-off about eps / h = 1e-10)
+    assert r["force_err"] < 1e-9 and r["torque_err"] < 1e-9, r
+    assert r["hessian_err"] < 1e-9, r
 
 
 def test_undamped_arm_conserves_energy_and_earlier_loads_do_not():
     r = validate.energy_conservation(t_end=4.0)
-    assert r["error"] < 3e-4, r  # measured 7e-5 of the peak kinetic energy over 10 s
+    assert r["error"] < 1e-4, r  # measured 2.3e-5 of the peak kinetic energy over these 4 s
     old = validate.energy_conservation(t_end=4.0, forces="pyelastica")
     assert old["error"] > 0.01, old  # the PyElastica-style loads gain energy
 
@@ -31,13 +32,13 @@ def test_energy_decays_monotonically_and_rod_comes_to_rest():
 
 def test_resting_contact_of_two_arms_comes_to_rest():
     r = validate.resting_contact("pair")
-    assert r["error"] < 0.01, r  # measured 0.5 mm/s after 4 s
+    assert r["error"] < 3e-3, r  # largest node speed in the 5th second: measured 0.44-0.85 mm/s on two hosts
     assert r["pass_gap"], r
 
 
 def test_arm_resting_against_a_sphere_comes_to_rest():
     r = validate.resting_contact("sphere")
-    assert r["error"] < 0.01, r
+    assert r["error"] < 5e-4, r  # measured 0.09 mm/s
     assert r["pass_gap"], r
 
 
@@ -86,7 +87,7 @@ def test_ten_arms_random_actions_no_nan_deterministic():
 
 def test_trajectories_match_the_fine_reference():
     r = validate.trajectories(n_arms=2, t_end=1.5, seeds=(0,))
-    assert r["error"] < 0.005, r  # measured 0.19 % of L over 3 s, 4 arms
+    assert r["error"] < 0.005, r  # measured 0.20 % of L (these 2 arms, 1.5 s, seed 0)
 
 
 def test_metrics_count_constraint_violations():

@@ -219,9 +219,11 @@ def force_check(n_nodes: int = 10, seed: int = 0) -> dict:
         mat = rod.material(p, f64)
         Qb = jnp.swapaxes(base.rotation, -1, -2)
 
+        energy = jax.jit(lambda x, th: jnp.sum(rod.elastic_energy(x, rod.matmul3(rod.rotation_exp(th), Q), Qb, l_hat,
+                                                                  lv_hat, kappa_hat, mat)))
+
         def U(x, th):
-            return float(jnp.sum(rod.elastic_energy(x, rod.matmul3(rod.rotation_exp(th), Q), Qb, l_hat, lv_hat,
-                                                        kappa_hat, mat)))
+            return float(energy(x, th))
 
         F, tau = rod.internal_loads(x, Q, Qb, l_hat, lv_hat, kappa_hat, mat)
         h = 1e-6
@@ -241,9 +243,13 @@ def force_check(n_nodes: int = 10, seed: int = 0) -> dict:
         D, L = hessian.hessian_blocks(x, Q, Qb, l_hat, lv_hat, kappa_hat, mat)
         H = np.asarray(blocktri.dense(D[0], L[0]))
 
-        def loads_vec(x, th):
+        @jax.jit
+        def loads(x, th):
             Fx, tq = rod.internal_loads(x, rod.matmul3(rod.rotation_exp(th), Q), Qb, l_hat, lv_hat, kappa_hat, mat)
-            return np.asarray(jnp.concatenate([Fx[0, 1:], tq[0]], -1)).reshape(-1)
+            return jnp.concatenate([Fx[0, 1:], tq[0]], -1).reshape(-1)
+
+        def loads_vec(x, th):
+            return np.asarray(loads(x, th))
 
         Hfd = np.zeros_like(H)
         for k in range(p.n_elems):
@@ -260,15 +266,18 @@ def force_check(n_nodes: int = 10, seed: int = 0) -> dict:
         # symmetric part
         Hfd = 0.5 * (Hfd + Hfd.T)
         eh = float(np.max(np.abs(H - Hfd)) / np.max(np.abs(Hfd)))
-    return dict(error=max(ef, et, eh), bound=1e-6, force_err=ef, torque_err=et, hessian_err=eh)
+    # finite differences of step h in float64 carry about eps / h = 1e-10 of round-off: measured
+    # 1.3e-11 (forces), 9.8e-11 (torques), 2.6e-11 (Hessian)
+    return dict(error=max(ef, et, eh), bound=1e-9, force_err=ef, torque_err=et, hessian_err=eh)
 
 
 def resting_contact(kind: str = "pair", t_end: float = 5.0, dtype=jnp.float32) -> dict:
     """Resting contact with the speed guard off. ``pair``: two straight hanging arms whose bases are
     2 r - 0.5 mm apart, zero command. ``sphere``: a hanging arm bent (0.3 kappa_max) against a
     sphere (r = 5 cm) that overlaps its straight pose by 0.5 mm. Error: largest node speed over the
-    last second (after 4 s) [m/s], bound 1 cm/s; ``pass_gap``: no interpenetration beyond 5 % of r
-    at any substep."""
+    last second (after 4 s) [m/s], bound 3 mm/s (pair) and 0.5 mm/s (sphere), a few times the
+    float32 residual measured (0.44-0.85 mm/s and 0.09 mm/s on two hosts); ``pass_gap``: no
+    interpenetration beyond 5 % of r at any substep."""
     if kind == "pair":
         p = physics.RodParams(n_arms=2, speed_guard=False)
         d = 2 * p.radius - 5e-4
@@ -289,7 +298,7 @@ def resting_contact(kind: str = "pair", t_end: float = 5.0, dtype=jnp.float32) -
     speed = float(np.max(np.asarray(m.c2_max_speed)[-tail:]))
     gap = np.asarray(m.min_arm_gap if kind == "pair" else m.min_obstacle_gap)
     min_gap = float(np.min(gap))
-    return dict(error=speed, bound=0.01, kind=kind, min_gap_over_r=min_gap / p.radius,
+    return dict(error=speed, bound=3e-3 if kind == "pair" else 5e-4, kind=kind, min_gap_over_r=min_gap / p.radius,
                 pass_gap=min_gap > -0.05 * p.radius,
                 final_contact_force_N=float(np.asarray(m.max_contact_force)[-1]))
 
