@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import tamarl_jax
-from tamarl_jax.envs import ConfigError, eval_layouts, make_env
+from tamarl_jax.envs import ArmsEnv, ConfigError, eval_layouts, load, make_env
 from tamarl_jax.envs import tasks as T
 from tamarl_jax.envs.reach import reach_error
 from tamarl_jax.envs.render import render, save_video
@@ -252,7 +252,7 @@ def test_topology_flags_change_observations_and_training_reward(wrap_runs):
     assert aware.observation_size == blind.observation_size + aware.n_arms + 6
     assert aware.global_state_size > blind.global_state_size
     for env in (aware, blind):
-        s = env.reset(jax.random.PRNGKey(0))
+        s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
         assert s.obs.shape == (env.n_arms, env.observation_size)
         assert s.info["global_state"].shape == (env.global_state_size,)
     # the wrap winds past the penalty's dead zone within 300 steps: the blind env trains without it
@@ -444,8 +444,9 @@ def test_no_cross_rule_keeps_arms_from_crossing_a_busy_arm():
     arm 2 (whose path is clear), and waits when only crossing arms are free."""
     from tamarl_jax.envs.rules import segment_gap_2d
 
-    near = make_env("simple", n_arms=3, n_targets=2, obstacles={"count": 0})
-    rule = make_env("simple", n_arms=3, n_targets=2, obstacles={"count": 0}, schedule={"rule": "no_cross"})
+    # fresh instances, not make_env's shared ones: the test replaces their reach tables below
+    near = ArmsEnv(load("simple", n_arms=3, n_targets=2, obstacles={"count": 0}))
+    rule = ArmsEnv(load("simple", n_arms=3, n_targets=2, obstacles={"count": 0}, schedule={"rule": "no_cross"}))
     lay = near.sample_layout(jax.random.PRNGKey(0))
     mounts = jnp.array([[0.0, 0.0, 0.0], [0.15, 0.0, 0.0], [0.15, 0.3, 0.0]])
     targets = jnp.array([[0.25, 0.0, -0.4], [0.2, 0.06, -0.4]])

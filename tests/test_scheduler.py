@@ -270,11 +270,11 @@ def test_external_rule_assigns_nothing_at_reset_and_assign_rejects_illegal_choic
     assert not np.array_equal(np.asarray(s4.obs[j0 - 1]), np.asarray(s.obs[j0 - 1]))
     # an arm that cannot reach the target is refused, and so is a busy arm
     unreach = np.argwhere(~np.asarray(env.reachable(s.pipeline_state.layout)))
-    if len(unreach):
-        kk, jj = unreach[0]
-        b = np.zeros(env.cfg.n_targets, np.int32)
-        b[kk] = jj + 1
-        assert float(assign(s, jnp.asarray(b)).metrics["scheduler_rejected"]) == 1.0
+    assert len(unreach) > 0  # the layout has a (target, arm) pair out of reach
+    kk, jj = unreach[0]
+    b = np.zeros(env.cfg.n_targets, np.int32)
+    b[kk] = jj + 1
+    assert float(assign(s, jnp.asarray(b)).metrics["scheduler_rejected"]) == 1.0
     other = [k for k in range(env.cfg.n_targets) if k != k0]
     c = np.zeros(env.cfg.n_targets, np.int32)
     c[other[0]] = j0
