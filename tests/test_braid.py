@@ -217,5 +217,5 @@ def test_generic_angle_separates_mount_grids():
     env = make_env("simple")
     assert env.braid_angle == T.generic_angle(mount_positions(env.cfg))
     e1, _ = T.projection_axes((0.0, 0.0, 1.0), env.braid_angle)
-    braid = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state.braid
+    braid = env.reset(jax.random.PRNGKey(0)).pipeline_state.braid
     np.testing.assert_allclose(np.asarray(braid.e1), np.asarray(e1), atol=1e-6)

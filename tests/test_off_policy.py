@@ -22,8 +22,9 @@ from tamarl_jax.topology import dynamic_discount
 # The learning tests' programs run 200 updates, which at the suite's LLVM level 0 (tests/conftest.py)
 # would run several times slower; at level 1 the whole test takes less than at level 3 (2-core CPU,
 # alone: MAAC 49 against 61 s, QDDPG 24 against 36 s; compile and run not timed apart here, see
-# tests/test_learning.py for that split on the arms task).
-COMPILE_OPTIONS = {"xla_backend_optimization_level": 1}
+# tests/test_learning.py for that split on the arms task); with XLA's fusion emitters, as
+# measured (the rest of the suite turns them off).
+COMPILE_OPTIONS = {"xla_backend_optimization_level": 1, "xla_cpu_use_fusion_emitters": True}
 
 
 # ---------------------------------------------------------------- replay and the dual pool
@@ -251,14 +252,21 @@ def test_shipped_config_serves_off_policy_algorithms_and_round_trips():
 
 # ---------------------------------------------------------------- learning and resume
 
-def _evaluate(tr, env, params, n=64, seed=5):
-    """Mean episode return of the deterministic policy on n fixed point-mass episodes."""
-    def episode(k):
-        s = env.reset(k)
-        s, _ = jax.lax.scan(lambda s, _: (env.step(s, tr.act(params, s.obs)), None), s, None, env.horizon)
-        return s.metrics["episode_return"]
+def _evaluator(tr, env, n=64, seed=5):
+    """params -> mean episode return of the deterministic policy on n fixed point-mass episodes
+    (one compiled program for every set of parameters)."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
 
-    return float(jnp.mean(jax.vmap(episode)(jax.random.split(jax.random.PRNGKey(seed), n))))
+    @jax.jit
+    def mean_return(params):
+        def episode(k):
+            s = env.reset(k)
+            s, _ = jax.lax.scan(lambda s, _: (env.step(s, tr.act(params, s.obs)), None), s, None, env.horizon)
+            return s.metrics["episode_return"]
+
+        return jnp.mean(jax.vmap(episode)(keys))
+
+    return lambda params: float(mean_return(params))
 
 
 @pytest.mark.parametrize("algo", ["ta_maddpg", "ta_masac", "qddpg", "maac", "facmac"])
@@ -276,11 +284,12 @@ def test_each_algorithm_learns_the_point_mass_task_and_resumes_exactly(tmp_path,
                                       hidden=(64, 64), critic_hidden=(64, 64), attention_embed=32, tau=0.01)
     tr = OP.make_train(cfg, env)
     ts0 = jax.jit(tr.init, compiler_options=COMPILE_OPTIONS)(jax.random.PRNGKey(0))
-    before = _evaluate(tr, env, ts0.params)
+    evaluate = _evaluator(tr, env)
+    before = evaluate(ts0.params)
     chunk = jax.jit(lambda t: tr.train_chunk(t, 100), compiler_options=COMPILE_OPTIONS)
     ts1, m1 = chunk(ts0)
     ts2, m2 = chunk(ts1)
-    after = _evaluate(tr, env, ts2.params)
+    after = evaluate(ts2.params)
     print(f"{algo}: untrained {before:.2f}, trained {after:.2f}")
     # learning starts in the update whose rollout reaches learning_starts = 400 env steps (the 10th)
     assert int(ts2.grad_steps) == 5 * (200 - 9)

@@ -5,6 +5,7 @@ warns once, and an empty TAMARL_CACHE_DIR turns the cache off."""
 
 import dataclasses
 import io
+import os
 
 import numpy as np
 import pytest
@@ -54,8 +55,12 @@ def test_the_key_follows_the_model_the_settling_time_the_float_width_and_the_com
     assert key != reach._cache_key(dataclasses.replace(q, damping=3.0), SETTLE_S)
     assert key != reach._cache_key(dataclasses.replace(q, kappa_max=20.0), SETTLE_S)
     assert key != reach._cache_key(q, 2 * SETTLE_S)
+    flags = os.environ.get("XLA_FLAGS", "")
     monkeypatch.setenv("XLA_FLAGS", "--xla_backend_optimization_level=1")
     assert key != reach._cache_key(q, SETTLE_S)
+    # the host device count is not part of it: the settle runs on one device
+    monkeypatch.setenv("XLA_FLAGS", (flags + " --xla_force_host_platform_device_count=4").strip())
+    assert key == reach._cache_key(q, SETTLE_S)
     monkeypatch.undo()
     assert key == reach._cache_key(q, SETTLE_S)
     x64 = jax.config.jax_enable_x64

@@ -311,10 +311,11 @@ def test_scripted_baseline_evaluation_matches_a_direct_rollout(simple_reach_stat
     got = evaluate_scripted(env, pol, 2, seed=3)
     lay = eval_layouts(env, 2, 3)
     keys = jax.random.split(jax.random.PRNGKey(4), 2)
+    act = jax.jit(pol)
     for i in range(2):
         s = env.reset_to(jax.tree.map(lambda x: x[i], lay), keys[i])
         for _ in range(env.max_episode_steps):
-            s = step(s, pol(s.pipeline_state))
+            s = step(s, act(s.pipeline_state))
             if float(s.done) > 0:
                 break
         for k in ("completion_rate", "episode_entangle_events", "idle_rate", "episode_return_eval"):

@@ -5,6 +5,7 @@ PPO objective against hand-computed values, and actions held over ``action_repea
 steps in training and in evaluation."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -64,6 +65,7 @@ class StubEnv:
         return self._state(t, state.pipeline_state.key, reward, done, done * self.truncate)
 
 
+@functools.lru_cache(maxsize=None)  # several tests read the same rollout; its arrays are immutable
 def _rollout(algo, truncate, time_limit="terminal"):
     cfg = M.MAPPOConfig.for_algo(algo, num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3,
                                  time_limit=time_limit)

@@ -13,10 +13,10 @@ Settling the table compiles and runs the rod model (about half a minute on a 2-c
 per arm model and process. The settled shapes are also kept on disk, in ``TAMARL_CACHE_DIR``
 (default ``$XDG_CACHE_HOME/tamarl_jax`` or ``~/.cache/tamarl_jax``; an empty value turns the disk
 cache off), under a key of the arm model, the settling time, the command grid, the float width,
-the backend, the JAX and jaxlib versions, ``XLA_FLAGS`` and the source of the rod model and of
-this module, so a change to any of them computes the table afresh. A file is written whole and
-renamed into place; one that cannot be read, or holds a table of the wrong shape, is
-recomputed and replaced.
+the backend, the JAX and jaxlib versions, ``XLA_FLAGS`` (less the host device count) and the
+source of the rod model and of this module, so a change to any of them computes the table
+afresh. A file is written whole and renamed into place; one that cannot be read, or holds a
+table of the wrong shape, is recomputed and replaced.
 """
 
 from __future__ import annotations
@@ -100,8 +100,11 @@ def cache_dir() -> pathlib.Path | None:
 def _cache_key(q: P.RodParams, settle_s: float) -> str:
     """Digest of everything the settled shapes depend on (see the module docstring)."""
     h = hashlib.sha256()
-    # the compiled settle's rounding depends on the backend, the compiler and its flags
-    compiler = (jax.default_backend(), jax.__version__, jaxlib.__version__, os.environ.get("XLA_FLAGS", ""))
+    # the compiled settle's rounding depends on the backend, the compiler and its flags; the
+    # number of host devices does not change it (the settle runs on one device)
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
+                     if not f.startswith("--xla_force_host_platform_device_count"))
+    compiler = (jax.default_backend(), jax.__version__, jaxlib.__version__, flags)
     h.update(repr((q, float(settle_s), BENDS, EXTENSIONS, bool(jax.config.jax_enable_x64), compiler)).encode())
     sources = sorted(pathlib.Path(P.__file__).parent.glob("*.py")) + [pathlib.Path(__file__)]
     for f in sources:

@@ -210,22 +210,23 @@ def run_training(mcfg: MAPPOConfig, rcfg: RunConfig, out: str, resume: bool = Fa
         _claim_output(out, ck_dir, resume, force)
         os.makedirs(out, exist_ok=True)
     cfg_dict = to_dict(mcfg, rcfg)
+    history, evals, wall_before = [], [], 0.0
+    step = ckpt.latest_step(ck_dir) if resume else None
+    if resume and step is None:
+        log(f"--resume: no checkpoint in {ck_dir}; starting fresh")
+    if step is not None:  # a checkpoint of another config is refused before anything is built
+        meta = ckpt.restore_meta(ck_dir, step)
+        saved_m, saved_r = from_dict(meta["config"])
+        if _key(saved_m) != _key(mcfg) or saved_r.seeds != rcfg.seeds or saved_r.seed != rcfg.seed:
+            raise TrainConfigError(f"--resume: the checkpoint in {ck_dir} was made with a different config "
+                                   f"(algo/env/mappo other than num_updates, or seeds); use a fresh --out")
     b = build(mcfg)
     keys = seed_keys(rcfg)
     # "auto" splits MAPPO / TA-MAPPO (the sharded path the tests cover); the others run on one device
     auto_ok = getattr(mcfg, "algo", None) in ("mappo", "ta_mappo")
     n_dev = shd.resolve_devices(rcfg.devices if rcfg.devices != "auto" or auto_ok else 1, mcfg.num_envs)
     shardings = b.shardings(keys, n_dev)
-    history, evals, wall_before = [], [], 0.0
-    step = ckpt.latest_step(ck_dir) if resume else None
-    if resume and step is None:
-        log(f"--resume: no checkpoint in {ck_dir}; starting fresh")
     if step is not None:
-        meta = ckpt.restore_meta(ck_dir, step)
-        saved_m, saved_r = from_dict(meta["config"])
-        if _key(saved_m) != _key(mcfg) or saved_r.seeds != rcfg.seeds or saved_r.seed != rcfg.seed:
-            raise TrainConfigError(f"--resume: the checkpoint in {ck_dir} was made with a different config "
-                                   f"(algo/env/mappo other than num_updates, or seeds); use a fresh --out")
         state, meta, step = ckpt.restore(ck_dir, jax.eval_shape(b.init, keys), step, shardings)
         history, evals, wall_before = meta["history"], meta["evals"], meta["wall_s"]
         log(f"resumed from update {step}")
