@@ -32,8 +32,10 @@ UPDATES = 40  # 20,480 env steps
 # env steps/s, 2-core CPU): at level 0 its 20,480 training steps alone would take about as long as
 # the compiles. So its initial state, training chunk and evaluation are compiled at level 1, a
 # per-program XLA option: they run as fast as at level 3 and compile about a quarter faster
-# (chunk 35 against 48 s, evaluation 21 against 27 s; training 20.7 against 20.4 s).
-COMPILE_OPTIONS = {"xla_backend_optimization_level": 1}
+# (chunk 35 against 48 s, evaluation 21 against 27 s; training 20.7 against 20.4 s). They also keep
+# XLA's fusion emitters, which the rest of the suite turns off, so they are the programs the
+# figures above were measured with.
+COMPILE_OPTIONS = {"xla_backend_optimization_level": 1, "xla_cpu_use_fusion_emitters": True}
 
 
 def test_short_training_beats_a_random_policy():
