@@ -8,8 +8,8 @@
 # evaluation and GIF stays within an hour (docs/training.md has its curves). On a slower day
 # the budget stops it before the rate has reached 0.
 # With this rate, PPO clip 0.2 or 8 epochs led early and ended lower; 256-256 hidden layers,
-# the neighbours' closest nodes in the observation and minibatch 512 ended lower in the hour
-# (docs/training.md).
+# the neighbours' closest nodes in the observation, minibatch 512 and the topology-risk head
+# (risk_head_coef 0.02) ended lower in the hour (docs/training.md).
 algo: ta_mappo
 scenario: simple
 env: {}
