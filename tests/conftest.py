@@ -10,8 +10,8 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # LLVM's optimisation level 0 compiles them about 30 % faster (measured on 2 cores), and XLA's
 # older loop emitters instead of its fusion emitters (xla_cpu_use_fusion_emitters=false) another
 # 30-45 % (the tiny training config's chunk 22.8 -> 13.9 s, its evaluation 16.4 -> 8.3 s). The
-# tests whose measured figures depend on their programs' rounding (the learning tests) compile
-# those programs with their own options. A caller's XLA_FLAGS are used as given.
+# learning tests, whose measured figures depend on their programs' rounding, name their
+# programs' options themselves. A caller's XLA_FLAGS are used as given.
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false")
 
 # One XLA compilation cache per pytest run, shared by its workers: several test files compile the
