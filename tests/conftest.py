@@ -9,7 +9,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # Most of the suite's time is XLA compilation of small programs that then run for a few steps:
 # LLVM's optimisation level 0 compiles them about 30 % faster (measured on 2 cores), and XLA's
 # older loop emitters instead of its fusion emitters (xla_cpu_use_fusion_emitters=false) another
-# 30-45 % (the tiny training config's chunk 22.8 -> 13.9 s, its evaluation 16.4 -> 8.3 s). The
+# 30-45 % (the tiny training config's 2-update chunk 22.8 -> 13.9 s, its evaluation 16.4 -> 8.3 s). The
 # learning tests, whose measured figures depend on their programs' rounding, name their
 # programs' options themselves. A caller's XLA_FLAGS are used as given.
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false")

@@ -26,7 +26,8 @@ TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
 # 2-core AMD EPYC host. With the fusion emitters, 18.8 / 35.4 % on a 2-core Xeon and 20.8 / 29.2 %
 # on the EPYC; at level 3, 45.8 / 45.8 % after 40, and, another job sharing the cores,
 # 43.8 / 20.8 % after 30 and 47.9 / 33.3 % after 50; with clip 0.1, 35.4 / 52.1 % after 100
-# updates. The mean is 0 with no learning (lr 1e-12: 0 / 0 % after 40 updates at level 1).
+# updates. The mean is 0 with no learning (lr 1e-12: 0 / 0 % after 40 updates at level 1, with
+# the fusion emitters).
 UPDATES = 40  # 20,480 env steps
 # The suite compiles at LLVM optimisation level 0 (tests/conftest.py), which runs these two
 # programs about 4.5 times slower than full optimisation (the tiny env's step: 386 against 1,858
@@ -35,8 +36,8 @@ UPDATES = 40  # 20,480 env steps
 # per-program XLA option: they run as fast as at level 3 and compile about a quarter faster
 # (chunk 35 against 48 s, evaluation 21 against 27 s; training 20.7 against 20.4 s). Like the rest
 # of the suite they use XLA's loop emitters instead of its fusion emitters (named here too, so
-# that these programs do not depend on the caller's XLA_FLAGS): on the EPYC host, one process each, chunk
-# 26.5 against 41.5 s and evaluation 17.0 against 22.5 s of compile, training 23.3 against 30.2 s.
+# that these programs do not depend on the caller's XLA_FLAGS): on the EPYC host, one process
+# each, chunk 26.5 against 41.5 s and evaluation 17.0 against 22.5 s of compile, training 23.3 against 30.2 s.
 COMPILE_OPTIONS = {"xla_backend_optimization_level": 1, "xla_cpu_use_fusion_emitters": False}
 
 

@@ -11,9 +11,9 @@ from tamarl_jax.physics import validate
 
 def test_closed_form_loads_and_hessian_match_finite_differences_float64():
     r = validate.force_check()  # forces/torques vs central differences of the energy; Hessian vs those of the forces
-    # measured 1.3e-11, 9.8e-11 and 2.6e-11 (difference step 1e-6: round-off about eps / h = 1e-10)
-    assert r["force_err"] < 1e-9 and r["torque_err"] < 1e-9, r
-    assert r["hessian_err"] < 1e-9, r
+    # the case's bound, 1e-9: measured 1.3e-11, 9.8e-11 and 2.6e-11 (difference step 1e-6)
+    assert r["bound"] == 1e-9
+    assert max(r["force_err"], r["torque_err"], r["hessian_err"]) < r["bound"], r
 
 
 def test_undamped_arm_conserves_energy_and_earlier_loads_do_not():
@@ -25,20 +25,22 @@ def test_undamped_arm_conserves_energy_and_earlier_loads_do_not():
 
 def test_energy_decays_monotonically_and_rod_comes_to_rest():
     r = validate.energy_decay(steps=140)
-    assert r["error"] < 1e-3, r
-    assert r["final_speed"] < 1e-3, r
+    assert r["error"] < 2e-6, r  # measured 3.9e-7 of the released energy (float32 round-off)
+    assert r["final_speed"] < 1e-4, r  # measured 1.7e-5 m/s
     assert r["energy_end"] < r["energy_start"]
 
 
 def test_resting_contact_of_two_arms_comes_to_rest():
     r = validate.resting_contact("pair")
-    assert r["error"] < 3e-3, r  # largest node speed in the 5th second: measured 0.44-0.85 mm/s on two hosts
+    assert r["bound"] == 3e-3  # largest node speed in the 5th second: measured 0.85 mm/s
+    assert r["error"] < r["bound"], r
     assert r["pass_gap"], r
 
 
 def test_arm_resting_against_a_sphere_comes_to_rest():
     r = validate.resting_contact("sphere")
-    assert r["error"] < 5e-4, r  # measured 0.09 mm/s
+    assert r["bound"] == 5e-4  # measured 0.09 mm/s
+    assert r["error"] < r["bound"], r
     assert r["pass_gap"], r
 
 

@@ -158,7 +158,8 @@ def energy_decay(n_nodes: int = 10, steps: int = 120, dtype=jnp.float32) -> dict
     released = E[0] - E[-1]
     inc = float(np.max(np.diff(E)) / released)
     rest = float(speed[-1])
-    return dict(error=max(inc, 0.0), bound=1e-3, final_speed=rest, final_speed_bound=1e-3,
+    # float32 round-off of the energy: measured 2.4e-7 (120 steps) and 3.9e-7 (140); final speed 1.7e-5 m/s
+    return dict(error=max(inc, 0.0), bound=2e-6, final_speed=rest, final_speed_bound=1e-4,
                 rest=bool(rest < 1e-3), energy_start=E[0], energy_end=E[-1], pass_rest=rest < 1e-3)
 
 
@@ -276,7 +277,8 @@ def resting_contact(kind: str = "pair", t_end: float = 5.0, dtype=jnp.float32) -
     2 r - 0.5 mm apart, zero command. ``sphere``: a hanging arm bent (0.3 kappa_max) against a
     sphere (r = 5 cm) that overlaps its straight pose by 0.5 mm. Error: largest node speed over the
     last second (after 4 s) [m/s], bound 3 mm/s (pair) and 0.5 mm/s (sphere), a few times the
-    float32 residual measured (0.44-0.85 mm/s and 0.09 mm/s on two hosts); ``pass_gap``: no
+    speeds measured (0.85 mm/s and 0.09 mm/s on a 2-core AMD EPYC; 0.44 mm/s for the pair in an
+    earlier measurement on a 2-core Xeon); ``pass_gap``: no
     interpenetration beyond 5 % of r at any substep."""
     if kind == "pair":
         p = physics.RodParams(n_arms=2, speed_guard=False)
