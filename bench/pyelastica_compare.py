@@ -1,6 +1,6 @@
 """Side-by-side static shapes of the same hanging arm in tamarl_jax.physics and PyElastica: under
 gravity alone and under held curvature commands (0.5 and 1.0 x kappa_max, 0.3 of that about the
-second axis). Prints JSON with the largest node distance / L (bound 0.02) and both wall times.
+second axis). Prints JSON with the largest node distance / L (bound 0.01) and both wall times.
 
     python bench/pyelastica_compare.py [--n-nodes 21] [--t-end 3.0] [--out FILE]
 """

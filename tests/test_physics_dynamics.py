@@ -54,7 +54,7 @@ def test_friction_sticks_below_the_cone_and_slides_above():
 def test_arm_arm_contact_impulses_are_equal_and_opposite():
     r = validate.action_reaction()
     assert r["active_contacts"] > 5, r
-    assert r["error"] < 1e-5, r
+    assert r["bound"] == 3e-8 and r["error"] < r["bound"], r  # measured 3.3e-9 (seed 0)
 
 
 def test_arms_driven_into_each_other_do_not_pass_through():

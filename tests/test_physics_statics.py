@@ -82,4 +82,4 @@ def test_static_shape_is_an_equilibrium_of_step():
 def test_static_shape_matches_pyelastica():
     r = validate.pyelastica(n_nodes=10, t_end=1.5)
     assert r["error"] is not None
-    assert r["error"] < 0.02, r
+    assert r["bound"] == 0.01 and r["error"] < r["bound"], r  # measured 0.28 % of L (1.5 s)

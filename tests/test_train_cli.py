@@ -6,6 +6,7 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -53,6 +54,10 @@ def test_checkpoint_round_trip_is_exact(tmp_path, short_tiny):
     restored, meta2, step = ckpt.restore(str(tmp_path / "ck"), jax.eval_shape(b.init, keys))
     assert step == 0 and meta2 == meta
     assert_trees_equal(state, restored)
+    # placed as the fresh state is (uncommitted): a program compiled for one runs the other
+    total = jax.jit(lambda t: sum(jnp.sum(x.astype(jnp.float32)) for x in jax.tree.leaves(t)))
+    assert float(total(state)) == float(total(restored)) and total._cache_size() == 1
+    assert not any(x.committed for x in jax.tree.leaves(restored))
     assert not any(p.name.endswith(".orbax-checkpoint-tmp") for p in (tmp_path / "ck").iterdir())
 
 

@@ -308,7 +308,7 @@ def resting_contact(kind: str = "pair", t_end: float = 5.0, dtype=jnp.float32) -
 def action_reaction(n_arms: int = 6, seed: int = 0) -> dict:
     """Random crossing arms (bases 3 cm apart, random bends) and random node velocities: one
     velocity-level contact solve (arm-arm only). The arms' total momentum change must vanish:
-    error = |sum_i m_i dv_i| / sum_c |impulse_c| (float32 rounding), bound 1e-5."""
+    error = |sum_i m_i dv_i| / sum_c |impulse_c| (float32 rounding: 0.5-13e-9 over seeds 0-2), bound 3e-8."""
     p = physics.RodParams(n_arms=n_arms)
     rng = np.random.default_rng(seed)
     pos = np.stack([0.03 * np.arange(n_arms), rng.normal(0, 0.01, n_arms), np.zeros(n_arms)], -1)
@@ -319,20 +319,25 @@ def action_reaction(n_arms: int = 6, seed: int = 0) -> dict:
     v = jnp.asarray(rng.normal(0, 0.2, x.shape), jnp.float32).at[:, 0].set(0.0)
     del rest
     mat = rod.material(p)
-    pairs, ok, overflow = contact.arm_pairs(p, x)
-    obst = physics.Obstacles.empty(1)
-    opairs, ook, _ = contact.obstacle_pairs(p, x, obst)
-    cs = contact.narrowphase(p, x, pairs, ok, opairs, ook, obst)
-    inv_mass = jnp.broadcast_to(1.0 / mat.mass, (p.n_arms, p.n_nodes)).at[:, 0].set(0.0)
-    ws = _big_ws(jnp.float32)
-    v2, ln, lt = contact.solve(p, cs, x, v, inv_mass, p.dt, ws, p.contact_iterations)
+
+    @jax.jit  # one program (op by op, the broadphase, narrowphase and solve took 14 s of compiles)
+    def collide(x, v):
+        pairs, ok, overflow = contact.arm_pairs(p, x)
+        obst = physics.Obstacles.empty(1)
+        opairs, ook, _ = contact.obstacle_pairs(p, x, obst)
+        cs = contact.narrowphase(p, x, pairs, ok, opairs, ook, obst)
+        inv_mass = jnp.broadcast_to(1.0 / mat.mass, (p.n_arms, p.n_nodes)).at[:, 0].set(0.0)
+        v2, ln, lt = contact.solve(p, cs, x, v, inv_mass, p.dt, _big_ws(jnp.float32), p.contact_iterations)
+        return cs, v2, ln, lt, overflow
+
+    cs, v2, ln, lt, overflow = collide(x, v)
     # clamped nodes do not move; the clamp takes their share, so count impulses, not momenta
     P = np.asarray(ln)[:, None] * np.asarray(cs.n) + np.asarray(lt)
     w = np.asarray(jnp.where(cs.active[:, None], cs.w, 0.0))
     total = np.sum(w.sum(-1)[:, None] * P, 0)
     scale = float(np.sum(np.linalg.norm(P, axis=-1)))
     dp = np.asarray((v2 - v) * mat.mass[None, :, None])[:, 1:].sum((0, 1))
-    return dict(error=float(np.linalg.norm(total) / max(scale, 1e-30)), bound=1e-5,
+    return dict(error=float(np.linalg.norm(total) / max(scale, 1e-30)), bound=3e-8,
                 active_contacts=int(np.sum(np.asarray(cs.active) & (np.asarray(ln) > 0))),
                 impulse_sum_N_s=scale, momentum_change_free_nodes=dp.tolist(), overflow=int(overflow))
 
@@ -545,10 +550,11 @@ def random_arms(n_arms: int = 10, n_nodes: int = 10, steps: int = 100, seed: int
 
 def pyelastica(n_nodes: int = 10, t_end: float = 3.0, stub: float = 0.25, dtype=jnp.float32) -> dict:
     """Same hanging arm in PyElastica: static shape under gravity alone and under a held curvature
-    command (sections 0.5 and 1.0 x kappa_max): largest node distance / L (bound 0.02), with the
+    command (sections 0.5 and 1.0 x kappa_max): largest node distance / L (bound 0.01; measured
+    0.21 % at the default t_end, 0.28 % at 1.5 s), with the
     wall-clock of both sides. Skipped (None) when pyelastica is not importable."""
     if not reference.available():
-        return dict(error=None, bound=0.02, skipped="pyelastica not importable")
+        return dict(error=None, bound=0.01, skipped="pyelastica not importable")
     p = physics.RodParams(n_arms=1, n_nodes=n_nodes, damping=8.0, rot_damping=8.0)
     base = _hanging_base(dtype)
     out = {}
@@ -566,7 +572,7 @@ def pyelastica(n_nodes: int = 10, t_end: float = 3.0, stub: float = 0.25, dtype=
         worst = max(worst, err)
         out[name] = dict(max_node_err_over_L=err, tip_err_over_L=tip, pyelastica_wall_s=r["wall_s"],
                          pyelastica_steps=r["steps"], ours_static_wall_s=ours_s)
-    return dict(error=worst, bound=0.02, **out)
+    return dict(error=worst, bound=0.01, **out)
 
 
 def command_lag(n_commands: int = 8, hold_s: float = 4.0, seed: int = 0, dtype=jnp.float32) -> dict:

@@ -12,6 +12,7 @@ import os
 from typing import Any
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 
@@ -53,15 +54,21 @@ def restore(directory: str, like: Any, step: int | None = None, shardings: Any =
     (or its ``jax.eval_shape``) giving the tree structure, shapes and dtypes; ``shardings`` (a
     matching pytree of ``jax.sharding.Sharding``, e.g. ``train.sharding.state_shardings``) the
     placement to restore into, whatever the device count the checkpoint was written with
-    (default: the first device)."""
+    (default: placed as a freshly initialised state is, uncommitted on the default device, so
+    that a program compiled for the fresh state runs the restored one without compiling again;
+    an array placed on an explicit device would count as committed, and jit compiles anew for it)."""
     mgr = manager(directory)
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"no checkpoint in {directory}")
-    if shardings is None:
+    place = shardings
+    if place is None:
         one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-        shardings = jax.tree.map(lambda _: one, like)
-    abstract = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), like, shardings)
+        place = jax.tree.map(lambda _: one, like)
+    abstract = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), like, place)
     out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
                                                      meta=ocp.args.JsonRestore()))
-    return out["state"], out["meta"], step
+    state = out["state"]
+    if shardings is None:
+        state = jax.tree.map(lambda x: jax.device_put(np.asarray(x)), state)
+    return state, out["meta"], step
