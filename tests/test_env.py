@@ -455,18 +455,21 @@ def test_no_cross_rule_keeps_arms_from_crossing_a_busy_arm():
     tips = jnp.array([[0.12, 0.0, -0.4], [0.25, 0.0, -0.4], [0.15, 0.3, -0.4]])
     for env in (near, rule):  # both arms 0 and 2 can reach target 1 from the table
         env._reach = env.reach.replace(radial=jnp.linspace(0.01, 0.3, 25), depth=jnp.full((25,), 0.4))
-    assert int(near.greedy(tasks, lay, tips, None)[1]) == 1  # arm 0
-    assert int(rule.greedy(tasks, lay, tips, None)[1]) == 3  # arm 2
+    pick_near = jax.jit(lambda t: near.greedy(t, lay, tips, None)[1])  # one program each, not op by op
+    pick_rule = jax.jit(lambda t: rule.greedy(t, lay, tips, None)[1])
+    assert int(pick_near(tasks)) == 1  # arm 0
+    assert int(pick_rule(tasks)) == 3  # arm 2
     blocked = tasks.replace(assignment=jnp.array([-1, 0, 1]))
-    assert int(rule.greedy(blocked, lay, tips, None)[1]) == 0  # only arm 0 free: wait
+    assert int(pick_rule(blocked)) == 0  # only arm 0 free: wait
     # the 2-D segment gap against dense sampling
     rng = np.random.default_rng(0)
+    gap = jax.jit(segment_gap_2d)
     for _ in range(20):
         p0, p1, q0, q1 = rng.uniform(-1, 1, (4, 2))
         s = np.linspace(0, 1, 401)[:, None]
         a, b = p0 + s * (p1 - p0), q0 + s * (q1 - q0)
         brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=-1))
-        got = float(segment_gap_2d(*(jnp.asarray(v) for v in (p0, p1, q0, q1))))
+        got = float(gap(*(jnp.asarray(v) for v in (p0, p1, q0, q1))))
         assert abs(got - brute) < 5e-3 or (brute < 5e-3 and got == 0.0)
 
 

@@ -85,10 +85,10 @@ def test_conjugate_gradient_matches_a_dense_solve_of_the_damped_fisher_matrix():
         mean0, ls0 = actor.apply(p, o)
         kl = lambda f: jnp.mean(H.gaussian_kl(mean0, ls0, *actor.apply(unravel(f), o)))
         damping = 0.1
-        fisher = np.asarray(jax.hessian(kl)(flat0)) + damping * np.eye(flat0.size)
+        fisher = np.asarray(jax.jit(jax.hessian(kl))(flat0)) + damping * np.eye(flat0.size)
         g = jnp.asarray(np.random.default_rng(2).normal(size=flat0.size))
         fvp = lambda v: jax.jvp(jax.grad(kl), (flat0,), (v,))[1] + damping * v
-        x = H.conjugate_gradient(fvp, g, flat0.size, tol=1e-30)
+        x = jax.jit(lambda g: H.conjugate_gradient(fvp, g, flat0.size, tol=1e-30))(g)  # one program, not op by op
         np.testing.assert_allclose(np.asarray(x), np.linalg.solve(fisher, np.asarray(g)), rtol=1e-6, atol=1e-9)
         # the KL's Hessian at theta_old is the Fisher matrix of the Gaussian policy: positive semi-definite
         assert np.linalg.eigvalsh(fisher - damping * np.eye(flat0.size)).min() > -1e-10
