@@ -95,7 +95,9 @@ def refinement(sizes=(6, 11, 21, 41), dtype=jnp.float32) -> dict:
 def arc(n_nodes: int = 10, a: float = 0.5, dtype=jnp.float32) -> dict:
     """Gravity off, constant curvature command kappa = a kappa_max on all sections: node positions
     vs the exact circular arc of that curvature tangent to the base (max distance / L), and the
-    curvature of the circle through the first, middle and last node vs the command."""
+    curvature of the circle through the first, middle and last node vs the command. Bound 0.6 %
+    (measured at 10 nodes: 0.21 % at a = 0.5, 0.40 % at 0.7, 0.82 % at 1.0: the chords of a
+    tighter arc)."""
     p = physics.RodParams(n_arms=1, n_nodes=n_nodes, gravity=0.0, damping=5.0, rot_damping=5.0)
     cmd = jnp.zeros(p.action_size, dtype).at[0::4].set(a)
     x = np.asarray(physics.static_shape(p, cmd, _hanging_base(dtype), tol=1e-5), np.float64)
@@ -108,13 +110,14 @@ def arc(n_nodes: int = 10, a: float = 0.5, dtype=jnp.float32) -> dict:
     a_, b_, c_ = np.linalg.norm(B - C), np.linalg.norm(A - C), np.linalg.norm(A - B)
     area = 0.5 * np.linalg.norm(np.cross(B - A, C - A))
     k_fit = 4 * area / (a_ * b_ * c_)
-    return dict(error=max(err, abs(k_fit / k - 1.0)), bound=0.03, position_error_over_L=err,
+    return dict(error=max(err, abs(k_fit / k - 1.0)), bound=0.006, position_error_over_L=err,
                 curvature_fit=k_fit, curvature_cmd=k)
 
 
 def twist(n_nodes: int = 10, a: float = 0.5, dtype=jnp.float32) -> dict:
     """Gravity off, twist command kappa_z = a tau_max: rotation angle of the last element's frame
-    about the axis vs a tau_max (L - h / 2) (the frame sits at the element midpoint), relative."""
+    about the axis vs a tau_max (L - h / 2) (the frame sits at the element midpoint), relative.
+    Bound 1 % (measured 0.45 % at 10 nodes, a = 0.5 to 1)."""
     p = physics.RodParams(n_arms=1, n_nodes=n_nodes, gravity=0.0, damping=5.0, rot_damping=5.0)
     cmd = jnp.zeros(p.action_size, dtype).at[2::4].set(a)
     base = _hanging_base(dtype)
@@ -132,7 +135,7 @@ def twist(n_nodes: int = 10, a: float = 0.5, dtype=jnp.float32) -> dict:
     h = p.length / p.n_elems
     exact = a * p.tau_max * (p.length - 0.5 * h)
     tip_dev = float(np.linalg.norm(np.asarray(state.x[0, -1]) - np.array([0, 0, -p.length])))
-    return dict(error=abs(angle / exact - 1.0), bound=0.03, angle_rad=float(angle), expected_rad=exact,
+    return dict(error=abs(angle / exact - 1.0), bound=0.01, angle_rad=float(angle), expected_rad=exact,
                 tip_offset_m=tip_dev)
 
 
