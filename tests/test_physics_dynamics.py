@@ -59,7 +59,7 @@ def test_arm_arm_contact_impulses_are_equal_and_opposite():
 
 def test_arms_driven_into_each_other_do_not_pass_through():
     r = validate.arm_collision()
-    assert r["min_gap_over_r"] > -0.05, r
+    assert r["bound"] == 0.03 and r["min_gap_over_r"] > -r["bound"], r  # measured -0.011
     assert r["max_lk_jump"] < 0.5, r
     assert r["command_limited_arm_substeps"] > 0  # the rate limit acted, the guard did not
     assert r["guard_node_substeps"] == 0
@@ -73,7 +73,7 @@ def test_without_contact_the_same_arms_pass_through():
 
 def test_arm_driven_into_sphere_does_not_pass_through():
     r = validate.sphere_collision()
-    assert r["min_gap_over_r"] > -0.05, r
+    assert r["bound"] == 0.015 and r["min_gap_over_r"] > -r["bound"], r  # measured -0.0039
     assert r["max_contact_force_N"] > 0.1
 
 

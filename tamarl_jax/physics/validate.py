@@ -465,7 +465,7 @@ def arm_collision(n_nodes: int = 10, steps: int = 100, contact: bool = True, dty
     """Arm A (base at the origin) curls towards +x (half curvature command) while arm B (base at
     (0.08, 0.2, 0)) sweeps towards -y at full curvature command, so that without contact B's centre
     line passes through A's. Smallest surface gap over all contact evaluations relative to the
-    radius (must stay above -0.05) and the largest jump of the open linking number between
+    radius (must stay above -0.03; measured -0.011) and the largest jump of the open linking number between
     consecutive control steps (must stay below 0.5). ``contact=False`` is the control run without
     contact forces (strand passage: gap near -2 r, linking jump near 1)."""
     p = physics.RodParams(n_arms=2, n_nodes=n_nodes, contact=contact)
@@ -483,7 +483,7 @@ def arm_collision(n_nodes: int = 10, steps: int = 100, contact: bool = True, dty
         gap = float(np.min(np.asarray(m.min_arm_gap)))
     else:  # no contact points are formed: measure the surface gap from the node positions
         gap = float(min(_segment_gap(xs[t, 0], xs[t, 1]) for t in range(steps))) - 2 * p.radius
-    return dict(error=-gap / p.radius, bound=0.05, min_gap_over_r=gap / p.radius, max_lk_jump=jump,
+    return dict(error=-gap / p.radius, bound=0.03, min_gap_over_r=gap / p.radius, max_lk_jump=jump,
                 lk_bound=0.5, final_lk=float(lk[-1]),
                 command_limited_arm_substeps=int(np.sum(np.asarray(m.c2_command_limited))),
                 guard_node_substeps=int(np.sum(np.asarray(m.c2_limited_count))),
@@ -501,7 +501,8 @@ def _segment_gap(a, b) -> float:
 
 def sphere_collision(n_nodes: int = 10, steps: int = 40, dtype=jnp.float32) -> dict:
     """A hanging arm bent at full curvature command into a sphere (r = 0.05 m) placed on its path:
-    smallest surface gap over substeps relative to the arm radius (must stay above -0.05)."""
+    smallest surface gap over substeps relative to the arm radius (must stay above -0.015;
+    measured -0.0039)."""
     p = physics.RodParams(n_arms=1, n_nodes=n_nodes)
     base = physics.hanging_bases(jnp.zeros((1, 3), dtype))
     state = physics.init_state(p, base)
@@ -511,7 +512,7 @@ def sphere_collision(n_nodes: int = 10, steps: int = 40, dtype=jnp.float32) -> d
     ws = physics.Workspace(lo=jnp.full((3,), -2.0, dtype), hi=jnp.array([2.0, 2.0, 0.01], dtype))
     _, (xs, m) = _run(p, state, act, obst, ws, steps)
     gap = float(np.min(np.asarray(m.min_obstacle_gap)))
-    return dict(error=-gap / p.radius, bound=0.05, min_gap_over_r=gap / p.radius,
+    return dict(error=-gap / p.radius, bound=0.015, min_gap_over_r=gap / p.radius,
                 max_contact_force_N=float(np.max(np.asarray(m.max_contact_force))),
                 c1_violation_steps=int(np.sum(np.asarray(m.c1_obstacle_violations) > 0)))
 
