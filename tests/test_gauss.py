@@ -94,12 +94,13 @@ def test_lk_and_wr_equal_pyelastica_on_random_open_and_closed_curves(seed):
         for closed in (False, True):
             ca, cb = (_closed(a), _closed(b)) if closed else (a, b)
             lk = float(T.linking_number(jnp.asarray(a), jnp.asarray(b), closed=closed))
-            assert abs(lk - _elastica("_compute_link", ca, cb)) < 1e-9
+            # float64 round-off: at most 3.0e-15 over these 6 seeds (2-core AMD EPYC, JAX 0.10.2)
+            assert abs(lk - _elastica("_compute_link", ca, cb)) < 1.5e-14
             for c, cc in ((a, ca), (b, cb)):
                 wr = float(T.writhe(jnp.asarray(c), closed=closed))
-                assert abs(wr - _elastica("_compute_writhe", cc)) < 1e-9
-    if seed == 0:  # the float32 path agrees with the float64 reference too
-        assert abs(float(T.writhe(f32(a))) - _elastica("_compute_writhe", a)) < 1e-4
+                assert abs(wr - _elastica("_compute_writhe", cc)) < 1.5e-14
+    if seed == 0:  # the float32 path agrees with the float64 reference too (measured 3.0e-8)
+        assert abs(float(T.writhe(f32(a))) - _elastica("_compute_writhe", a)) < 1.5e-7
 
 
 def _torus_curve(t, a):
