@@ -27,27 +27,27 @@ def rotation(seed):
 
 @pytest.mark.parametrize("n", [8, 64])
 def test_hopf_link_is_plus_one_even_coarse(n):
-    a, b = hopf(n)
-    assert abs(float(T.linking_number(f32(a), f32(b), closed=True)) - 1.0) < 1e-5
+    a, b = hopf(n)  # float32 round-off, measured at most 2.4e-7 (n = 8)
+    assert abs(float(T.linking_number(f32(a), f32(b), closed=True)) - 1.0) < 1e-6
     b_rev = b[::-1]
-    assert abs(float(T.linking_number(f32(a), f32(b_rev), closed=True)) + 1.0) < 1e-5
+    assert abs(float(T.linking_number(f32(a), f32(b_rev), closed=True)) + 1.0) < 1e-6
 
 
 def test_unlinked_rings_give_zero():
     a = ring(16)
     b = ring(16, center=(3.0, 0.0, 0.0), plane="xz")
-    assert abs(float(T.linking_number(f32(a), f32(b), closed=True))) < 1e-6
+    assert abs(float(T.linking_number(f32(a), f32(b), closed=True))) < 1e-7  # measured 1.4e-8
 
 
 @pytest.mark.parametrize("k", [1, 2, 3])
 def test_torus_links_t2_2k(k):
     a, b = torus_link(k)
-    assert abs(abs(float(T.linking_number(f32(a), f32(b), closed=True))) - k) < 1e-4
+    assert abs(abs(float(T.linking_number(f32(a), f32(b), closed=True))) - k) < 5e-7  # measured at most 1.2e-7
 
 
 def test_whitehead_link_zero():
     a, b = whitehead()
-    assert abs(float(T.linking_number(f32(a), f32(b), closed=True))) < 1e-5
+    assert abs(float(T.linking_number(f32(a), f32(b), closed=True))) < 5e-8  # measured 1.1e-8
 
 
 def test_planar_curves_have_zero_writhe():
@@ -56,17 +56,17 @@ def test_planar_curves_have_zero_writhe():
     t = np.linspace(0.0, 6 * np.pi, 40)
     spiral = np.stack([(1 + t) * np.cos(t), (1 + t) * np.sin(t), np.zeros_like(t)], -1)
     walk = np.concatenate([np.random.default_rng(3).normal(size=(12, 2)), np.zeros((12, 1))], -1)
-    for c in (spiral, spiral @ rotation(4).T, walk):
-        assert abs(float(T.writhe(f32(c)))) < 1e-6
-        assert abs(float(T.writhe(f32(c), method="midpoint"))) < 1e-6
+    for c in (spiral, spiral @ rotation(4).T, walk):  # float32 round-off: at most 1.8e-8 measured
+        assert abs(float(T.writhe(f32(c)))) < 1e-7
+        assert abs(float(T.writhe(f32(c), method="midpoint"))) < 1e-7
     ellipse = ring(24) * np.array([2.0, 0.5, 0.0])
-    for c in (walk, ellipse @ rotation(5).T):
-        assert abs(float(T.writhe(f32(c), closed=True))) < 1e-6
+    for c in (walk, ellipse @ rotation(5).T):  # at most 3.1e-9 measured
+        assert abs(float(T.writhe(f32(c), closed=True))) < 2e-8
 
 
 def test_writhe_of_closed_ring_and_straight_line_is_zero():
-    assert abs(float(T.writhe(f32(ring(32)), closed=True))) < 1e-6
-    assert abs(float(T.writhe(f32(hanging_arm((0.0, 0.0)))))) < 1e-6
+    assert abs(float(T.writhe(f32(ring(32)), closed=True))) < 1e-7  # both exactly 0 as measured
+    assert abs(float(T.writhe(f32(hanging_arm((0.0, 0.0)))))) < 1e-7
 
 
 def _elastica(fn, *curves):
