@@ -3,8 +3,8 @@
 # schedule step, one host device per core) with 3 seeds, 4 epochs (8 plateaued lower over an
 # hour), the learning rate annealed linearly to 0 over 1,400 updates (about what the hour
 # trains on this CPU: 88 % deterministic completion at 2.79M env steps per seed, 87 % with
-# run.seed 1; the constant
-# rate, on slower code, reached 78 % at 1.50M, level with this run at equal env steps) and
+# run.seed 1; the constant rate, on slower code, reached 78 % at 1.50M, level with this run at
+# equal env steps) and
 # a wall-clock budget of 57.5 minutes (compile included), so that the run with its final
 # evaluation and GIF stays within an hour (docs/training.md has its curves). On a slower day
 # the budget stops it before the rate has reached 0.
