@@ -61,14 +61,11 @@ def restore(directory: str, like: Any, step: int | None = None, shardings: Any =
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"no checkpoint in {directory}")
-    place = shardings
-    if place is None:
-        one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-        place = jax.tree.map(lambda _: one, like)
-    abstract = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), like, place)
-    out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+    if shardings is None:  # read into host arrays, then placed uncommitted
+        target = jax.tree.map(lambda x: np.empty(x.shape, x.dtype), like)
+    else:
+        target = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), like, shardings)
+    out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target),
                                                      meta=ocp.args.JsonRestore()))
-    state = out["state"]
-    if shardings is None:
-        state = jax.tree.map(lambda x: jax.device_put(np.asarray(x)), state)
+    state = out["state"] if shardings is not None else jax.device_put(out["state"])
     return state, out["meta"], step
