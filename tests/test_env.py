@@ -11,6 +11,7 @@ import pytest
 import tamarl_jax
 from tamarl_jax.envs import ArmsEnv, ConfigError, eval_layouts, load, make_env
 from tamarl_jax.envs import tasks as T
+from tamarl_jax.envs.arms_env import _layout_sampler
 from tamarl_jax.envs.reach import reach_error
 from tamarl_jax.envs.render import render, save_video
 from tamarl_jax.envs.scripted import reach_policy, wrap_policy
@@ -342,10 +343,15 @@ def test_reset_pool_restarts_done_envs_from_its_entries_in_order():
 
 def test_eval_layouts_are_reproducible_and_valid(simple):
     a = eval_layouts(simple, 6, seed=3)
+    compiled = _layout_sampler(simple)._cache_size()
     b = eval_layouts("simple", 6, seed=3)
     np.testing.assert_array_equal(np.asarray(a.targets), np.asarray(b.targets))
     c = eval_layouts(simple, 6, seed=4)
     assert not np.allclose(np.asarray(a.targets), np.asarray(c.targets))
+    # the fixture is the env the name resolves to, and the later calls reuse the first call's
+    # compiled sampler (a fresh jax.jit per call traced and compiled it every time)
+    assert simple is make_env("simple")
+    assert compiled >= 1 and _layout_sampler(simple)._cache_size() == compiled
     p, cfg = simple.p, simple.cfg
     for i in range(6):
         mounts, targets = np.asarray(a.mounts[i]), np.asarray(a.targets[i])

@@ -338,8 +338,15 @@ def make_env(name: str = "simple", **overrides) -> ArmsEnv:
     return _cached(load(name, **overrides))
 
 
+@functools.lru_cache(maxsize=32)
+def _layout_sampler(env: ArmsEnv):
+    """``sample_layout`` vmapped over keys and jitted, one program per environment (a fresh
+    ``jax.jit(jax.vmap(...))`` per call would trace and compile it again every time)."""
+    return jax.jit(jax.vmap(env.sample_layout))
+
+
 def eval_layouts(name_or_env, n: int, seed: int = 0) -> Layout:
     """A fixed, reproducible batch of ``n`` evaluation layouts (leading axis n)."""
     env = name_or_env if isinstance(name_or_env, ArmsEnv) else make_env(name_or_env)
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    return jax.jit(jax.vmap(env.sample_layout))(keys)
+    return _layout_sampler(env)(keys)
