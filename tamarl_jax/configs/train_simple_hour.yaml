@@ -11,8 +11,9 @@
 # With this rate, PPO clip 0.2 or 8 epochs led early and ended lower; 256-256 hidden layers,
 # the neighbours' closest nodes in the observation, minibatch 512 and the topology-risk head
 # (risk_head_coef 0.02) ended lower in the hour, the unclipped value loss (value_clip 0)
-# fell behind by 1.64M env steps, and 1,550 planned updates (all trained on a fast host) ended
-# no higher on 13 % more env steps (docs/training.md).
+# fell behind by 1.64M env steps, 1,550 planned updates (all trained on a fast host) ended
+# no higher on 13 % more env steps, and the discount per schedule step (0.99 per held
+# transition) stopped near 67 % (docs/training.md).
 algo: ta_mappo
 scenario: simple
 env: {}
