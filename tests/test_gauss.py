@@ -158,7 +158,9 @@ def test_invariance_under_rigid_motion_and_scaling(seed, shift, scale):
     lk = float(T.linking_number(f32(a), f32(b)))
     wr = float(T.writhe(f32(a)))
     move = lambda c: scale * (c @ rot.T) + shift
-    assert abs(float(T.linking_number(f32(move(a)), f32(move(b)))) - lk) < 2e-5
+    # float32 round-off, largest over 4,000 draws of these curves and motions (2-core CPU, the
+    # suite's optimisation level 0; about the same at full optimisation): 2.1e-6 (Lk), 6.8e-6 (Wr)
+    assert abs(float(T.linking_number(f32(move(a)), f32(move(b)))) - lk) < 6e-6
     assert abs(float(T.writhe(f32(move(a)))) - wr) < 2e-5
 
 
@@ -169,11 +171,14 @@ def test_symmetry_reversal_and_mirror(seed):
     lk = float(T.linking_number(f32(a), f32(b)))
     wr = float(T.writhe(f32(a)))
     mirror = np.array([1.0, 1.0, -1.0])
-    assert abs(float(T.linking_number(f32(b), f32(a))) - lk) < 1e-5
+    # float32 round-off, largest over 4,000 draws of these curves (2-core CPU, optimisation level
+    # 0): swapped 1.7e-6, reversed 5.1e-6 (Lk) and 7.6e-6 (Wr); the mirror image flips the sign
+    # of every term exactly (0 measured)
+    assert abs(float(T.linking_number(f32(b), f32(a))) - lk) < 5e-6
     assert abs(float(T.linking_number(f32(a[::-1]), f32(b))) + lk) < 1e-5
     assert abs(float(T.writhe(f32(a[::-1]))) - wr) < 1e-5
-    assert abs(float(T.linking_number(f32(a * mirror), f32(b * mirror))) + lk) < 1e-5
-    assert abs(float(T.writhe(f32(a * mirror))) + wr) < 1e-5
+    assert abs(float(T.linking_number(f32(a * mirror), f32(b * mirror))) + lk) < 1e-7
+    assert abs(float(T.writhe(f32(a * mirror))) + wr) < 1e-7
 
 
 @SETTINGS
