@@ -159,7 +159,8 @@ def compare_runs(path: str, run_dirs: list[str], labels: list[str] | None = None
     a3.set_xticks(np.arange(len(FINAL_METRICS)), [t for _, t in FINAL_METRICS])
     a3.set_ylabel("% (episodes; processes; arm-steps)")
     a3.set_title("final evaluation (mean, 95 % CI over seeds)")
-    slant = len(labels) > 3  # the run labels would overlap side by side
+    # the run labels would overlap side by side: more than 3, or about 60 characters together
+    slant = len(labels) > 3 or sum(map(len, labels)) > 60
     a4.set_xticks(np.arange(len(labels)), labels, rotation=25 if slant else 0, ha="right" if slant else "center")
     a4.set_ylabel("evaluation reward (full)")
     a4.set_title("final evaluation reward")
