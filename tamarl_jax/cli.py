@@ -58,7 +58,8 @@ def parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train several seeds under vmap, checkpointing between chunks")
     t.add_argument("--config", default="simple",
                    help="training YAML path, or the name of a shipped config: simple (default), simple_hour, "
-                        "simple_hour_backup (the same behind the safety layer's backup stage), simple_full "
+                        "simple_hour_backup (the same without the entropy bonus, behind the safety layer's backup "
+                        "stage), simple_full "
                         "(TA-MAPPO's full configuration), simple_gpu, medium_gpu, complex_gpu, tiny")
     t.add_argument("--algo", choices=ALGOS, help="override the config's algo")
     t.add_argument("--seeds", type=_positive("--seeds"), help="number of seeds trained together")

@@ -225,10 +225,12 @@ def test_shipped_configs_are_found_by_name_from_any_directory(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     names = config_names()
     assert {"simple", "tiny", "simple_hour", "simple_hour_backup"} <= set(names)
-    # the backup-stage hour config is the hour config with only its safety layer changed
+    # the backup-stage hour config is the hour config with its safety layer changed and without
+    # the entropy bonus (the config its figures were measured with)
     hour, backup = load_config("simple_hour"), load_config("simple_hour_backup")
     assert backup[0].safety.mode == "active" and backup[0].safety.backup_tau == 0.45
-    assert (dataclasses.replace(backup[0], safety=hour[0].safety), backup[1]) == hour
+    assert hour[0].ent_coef == 0.01 and backup[0].ent_coef == 0.0
+    assert (dataclasses.replace(backup[0], safety=hour[0].safety, ent_coef=hour[0].ent_coef), backup[1]) == hour
     for form in ("simple", "train_simple", "train_simple.yaml", "configs/train_simple.yaml"):
         path = resolve_config(form)
         assert os.path.isabs(path) and path.endswith(os.path.join("tamarl_jax", "configs", "train_simple.yaml"))

@@ -1,9 +1,11 @@
 # One-hour TA-MAPPO run on the simple scenario behind the safety layer's backup stage, for a
 # 2-core CPU: tamarl_jax/configs/train_simple_hour.yaml (3 seeds, 4 epochs, the learning rate
-# annealed linearly to 0 over 1,400 updates, a 57.5-minute budget) with the backup stage active
+# annealed linearly to 0 over 1,400 updates, a 57.5-minute budget) without its entropy bonus
+# (ent_coef 0, the hour config this was measured against) and with the backup stage active
 # at |Lk| 0.45 while it trains and evaluates. Measured on the 2-core CPU (docs/training.md):
 # 86 % deterministic completion at 2.70M env steps per seed, tangling in 4 % of the evaluation
-# episodes, against 88 % and 19 % for the same config without the layer.
+# episodes, against 88 % and 19 % for the same config without the layer. With the hour
+# config's entropy bonus behind the stage it is not measured yet.
 algo: ta_mappo
 scenario: simple
 env: {}
