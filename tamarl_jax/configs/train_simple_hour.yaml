@@ -7,7 +7,8 @@
 # day too (the budget then stops it before the rate has reached 0).
 # Measured on a 2-core CPU (docs/training.md has the curves): 90.8 % and 92.1 % deterministic
 # completion on the 16 evaluation layouts at 2.87M env steps per seed (all 1,400 updates, 37
-# and 41 minutes on a fast day) with run.seed 0 and 1; 87 % for both on 64 layouts.
+# and 41 minutes on a fast day) with run.seed 0 and 1; 87 % for both on 64 layouts. A bonus of
+# 0.02 led up to 1.64M env steps and ended at 89.1 % (84.6 % on 64 layouts, more tangles).
 # Without the bonus (ent_coef 0) the same config ended at 87.9 % and 86.8 % on the two seed
 # sets (87 % and 81 % on 64 layouts), the log std fell from -1.0 to -1.3 (in its 1,550-update
 # run; the bonus raised it to -0.7), and its variants ended at or below it: PPO clip 0.2, 8 epochs, 256-256 hidden
