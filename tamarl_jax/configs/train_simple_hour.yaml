@@ -11,10 +11,10 @@
 # 0.02 led up to 1.64M env steps and ended at 89.1 % (84.6 % on 64 layouts, more tangles).
 # Without the bonus (ent_coef 0) the same config ended at 87.9 % and 86.8 % on the two seed
 # sets (87 % and 81 % on 64 layouts), the log std fell from -1.0 to -1.3 (in its 1,550-update
-# run; the bonus raised it to -0.7), and its variants ended at or below it: PPO clip 0.2, 8 epochs, 256-256 hidden
-# layers, the neighbours' closest nodes in the observation, minibatch 512, the topology-risk
-# head (risk_head_coef 0.02), the unclipped value loss (value_clip 0), 1,550 planned updates
-# and the discount per schedule step (0.99 per held transition).
+# run; the bonus raised it to -0.7), and its variants ended at or below it: PPO clip 0.2, 8
+# epochs, 256-256 hidden layers, the neighbours' closest nodes in the observation, minibatch
+# 512, the topology-risk head (risk_head_coef 0.02), the unclipped value loss (value_clip 0),
+# 1,550 planned updates and the discount per schedule step (0.99 per held transition).
 algo: ta_mappo
 scenario: simple
 env: {}
