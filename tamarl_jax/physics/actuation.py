@@ -7,11 +7,15 @@ import chex
 import jax.numpy as jnp
 import numpy as np
 
-from tamarl_jax.physics.params import RodParams
-from tamarl_jax.physics.state import section_of_elements
+from tamarl_jax.physics.settings import RodSettings
 
 
-def action_to_command(p: RodParams, action: jnp.ndarray) -> jnp.ndarray:
+def section_of_elements(p: RodSettings) -> np.ndarray:
+    """Section index (E,) of each element, by the arc-length position of its midpoint."""
+    return np.minimum((p.n_sections * (np.arange(p.n_elems) + 0.5) / p.n_elems).astype(np.int32), p.n_sections - 1)
+
+
+def action_to_command(p: RodSettings, action: jnp.ndarray) -> jnp.ndarray:
     """Map actions (..., action_size) in [-1, 1] to commands (..., S, 4).
 
     Per section the action is (a_x, a_y, a_t, a_e). (a_x, a_y) is mapped from the square onto the
@@ -31,20 +35,20 @@ def action_to_command(p: RodParams, action: jnp.ndarray) -> jnp.ndarray:
     return jnp.stack([kx, ky, kz, sec_len], axis=-1)
 
 
-def retract_action(p: RodParams, dtype=jnp.float32) -> jnp.ndarray:
+def retract_action(p: RodSettings, dtype=jnp.float32) -> jnp.ndarray:
     """The action (action_size,) of a straight arm at its shortest rest length: zero bend and
     twist, extension -1 in every section (the idle pose of the scripted controllers and the
     safety layer's backup action)."""
     return jnp.tile(jnp.asarray([0.0, 0.0, 0.0, -1.0], dtype), p.n_sections)
 
 
-def lag(p: RodParams, rest: jnp.ndarray, command: jnp.ndarray, dt: float) -> jnp.ndarray:
+def lag(p: RodSettings, rest: jnp.ndarray, command: jnp.ndarray, dt: float) -> jnp.ndarray:
     """Exact first-order lag update of the rest state towards ``command`` over ``dt`` seconds."""
     a = float(np.exp(-dt / p.lag_time))
     return command + (rest - command) * a
 
 
-def rest_geometry(p: RodParams, rest: jnp.ndarray):
+def rest_geometry(p: RodSettings, rest: jnp.ndarray):
     """Rest element lengths l_hat (..., E) [m], rest Voronoi lengths lv_hat (..., E) [m] and rest
     curvature/twist kappa_hat (..., E, 3) [1/m] (material frame) from the rest state (..., S, 4).
     Voronoi point j sits between elements j - 1 and j; j = 0 is the base point between the clamp
@@ -60,7 +64,7 @@ def rest_geometry(p: RodParams, rest: jnp.ndarray):
     return l_hat, lv_hat, kappa_hat
 
 
-def tip_speed_bound(p: RodParams, rest: jnp.ndarray, delta: jnp.ndarray) -> jnp.ndarray:
+def tip_speed_bound(p: RodSettings, rest: jnp.ndarray, delta: jnp.ndarray) -> jnp.ndarray:
     """Kinematic bound (..., ) [m] of how far any node of an arm moves when its rest state (..., S, 4)
     changes by ``delta`` (..., S, 4): a change of section s's curvature/twist by |dk| rotates
     everything beyond the section's start by at most |dk| l_s, a length change dl_s shifts it by
@@ -75,7 +79,7 @@ def tip_speed_bound(p: RodParams, rest: jnp.ndarray, delta: jnp.ndarray) -> jnp.
     return jnp.sum((dk * l + k * dl) * lever + dl, -1)
 
 
-def rate_limited_lag(p: RodParams, rest: jnp.ndarray, command: jnp.ndarray, dt: float):
+def rate_limited_lag(p: RodSettings, rest: jnp.ndarray, command: jnp.ndarray, dt: float):
     """First-order lag of the rest state towards ``command`` over ``dt`` [s], with the step scaled
     down (per arm, direction kept) so that :func:`tip_speed_bound` / dt stays below
     ``command_speed`` x ``v_max`` (C2 by the command, not by clipping the dynamics). Returns the new

@@ -10,6 +10,10 @@ import functools
 import jax.numpy as jnp
 import numpy as np
 
+from tamarl_jax.physics import blocktri, hessian, rod
+from tamarl_jax.physics.actuation import rest_geometry, section_of_elements
+from tamarl_jax.physics.state import hanging_bases, straight_arms
+
 
 def mass_blocks(p, mat, dtype=jnp.float32):
     """Block-diagonal mass matrix (E, 6) of the unknowns (x_{k+1}, theta_k): node masses [kg] and
@@ -22,13 +26,9 @@ def mass_blocks(p, mat, dtype=jnp.float32):
 def frequencies(p, length: float | None = None) -> np.ndarray:
     """Angular frequencies [rad/s] (ascending) of the straight, clamped, gravity-free arm of ``p``
     with every section at rest length ``length`` (default ``p.length_min``, the stiffest)."""
-    from tamarl_jax.physics import blocktri, hessian, rod
-    from tamarl_jax.physics.actuation import rest_geometry
-    from tamarl_jax.physics.state import hanging_bases, straight_arms
-
     q = dataclasses.replace(p, n_arms=1)
     L = p.length_min if length is None else length
-    counts = np.bincount(_sections(q), minlength=q.n_sections)
+    counts = np.bincount(section_of_elements(q), minlength=q.n_sections)
     rest = np.zeros((1, q.n_sections, 4))
     rest[..., 3] = L * counts / q.n_elems
     rest = jnp.asarray(rest, jnp.float32)
@@ -43,12 +43,6 @@ def frequencies(p, length: float | None = None) -> np.ndarray:
     s = 1.0 / np.sqrt(m)
     w2 = np.linalg.eigvalsh(s[:, None] * H * s[None, :])
     return np.sqrt(np.maximum(w2, 0.0))
-
-
-def _sections(p):
-    from tamarl_jax.physics.state import section_of_elements
-
-    return section_of_elements(p)
 
 
 @functools.lru_cache(maxsize=64)

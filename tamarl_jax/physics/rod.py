@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from tamarl_jax.physics.params import RodParams
+from tamarl_jax.physics.settings import RodSettings
 
 _ALPHA_C = 27.0 / 28.0  # Timoshenko shear correction used by PyElastica's straight_rod
 
@@ -26,7 +26,7 @@ class Material:
     B: jnp.ndarray
 
 
-def material(p: RodParams, dtype=jnp.float32) -> Material:
+def material(p: RodSettings, dtype=jnp.float32) -> Material:
     """Material constants of one arm at the nominal rest length (mass is conserved under extension)."""
     h = p.length / p.n_elems
     m_elem = p.density * p.area * h

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from tamarl_jax.physics.params import RodParams
+from tamarl_jax.physics.actuation import rest_geometry, section_of_elements
+from tamarl_jax.physics.settings import RodSettings
 
 
 @struct.dataclass
@@ -73,7 +74,7 @@ def hanging_bases(positions) -> BasePose:
     return BasePose(position=positions, rotation=jnp.broadcast_to(rot, (positions.shape[0], 3, 3)))
 
 
-def default_workspace(p: RodParams, dtype=jnp.float32) -> Workspace:
+def default_workspace(p: RodSettings, dtype=jnp.float32) -> Workspace:
     """Box sized for ``p``: a square footprint holding the arms' mounts with spacing ~ length / 2,
     depth 1.3 x length_max below the top face at z = 0."""
     side = max(1.0, float(np.ceil(np.sqrt(p.n_arms)))) * 0.5 * p.length + 0.4 * p.length
@@ -83,7 +84,7 @@ def default_workspace(p: RodParams, dtype=jnp.float32) -> Workspace:
     )
 
 
-def default_bases(p: RodParams, ws: Workspace) -> BasePose:
+def default_bases(p: RodSettings, ws: Workspace) -> BasePose:
     """Mounts on a regular grid on the top face of ``ws``, arms hanging down."""
     n = p.n_arms
     cols = int(np.ceil(np.sqrt(n)))
@@ -95,12 +96,7 @@ def default_bases(p: RodParams, ws: Workspace) -> BasePose:
     return hanging_bases(jnp.asarray(grid, ws.lo.dtype))
 
 
-def section_of_elements(p: RodParams) -> np.ndarray:
-    """Section index (E,) of each element, by the arc-length position of its midpoint."""
-    return np.minimum((p.n_sections * (np.arange(p.n_elems) + 0.5) / p.n_elems).astype(np.int32), p.n_sections - 1)
-
-
-def neutral_rest(p: RodParams, n_arms: int, dtype) -> jnp.ndarray:
+def neutral_rest(p: RodSettings, n_arms: int, dtype) -> jnp.ndarray:
     """Rest state (n_arms, S, 4) of a straight arm of the nominal length."""
     counts = np.bincount(section_of_elements(p), minlength=p.n_sections)
     sec_len = p.length * counts / p.n_elems
@@ -109,11 +105,9 @@ def neutral_rest(p: RodParams, n_arms: int, dtype) -> jnp.ndarray:
     return jnp.asarray(rest, dtype)
 
 
-def straight_arms(p: RodParams, base: BasePose, rest: jnp.ndarray):
+def straight_arms(p: RodSettings, base: BasePose, rest: jnp.ndarray):
     """Node positions (N, M, 3) and directors (N, E, 3, 3) of straight arms along each base axis with
     the element rest lengths of ``rest``."""
-    from tamarl_jax.physics.actuation import rest_geometry
-
     l_hat = rest_geometry(p, rest)[0]
     s = jnp.concatenate([jnp.zeros_like(l_hat[..., :1]), jnp.cumsum(l_hat, axis=-1)], axis=-1)
     axis = base.rotation[..., :, 2]
@@ -122,7 +116,7 @@ def straight_arms(p: RodParams, base: BasePose, rest: jnp.ndarray):
     return x, Q
 
 
-def init_state(p: RodParams, base: BasePose) -> RodState:
+def init_state(p: RodSettings, base: BasePose) -> RodState:
     """Straight, resting arms hanging from ``base`` with the neutral rest state (zero curvature and
     twist, nominal length); the held command equals the rest state."""
     chex.assert_shape(base.position, (p.n_arms, 3))
