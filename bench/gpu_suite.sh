@@ -2,10 +2,10 @@
 # The GPU figures in one command, for a CUDA host with the package importable.
 #   bench/gpu_suite.sh bench   topology, physics, env and training-throughput benchmarks (time limits sum to ~7 min)
 #   bench/gpu_suite.sh short   the headline case of each benchmark only (time limits sum to ~5 min)
-#   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on tamarl_jax/configs/train_simple_gpu.yaml (BUDGET s each)
-#   bench/gpu_suite.sh complex TA-MAPPO on tamarl_jax/configs/train_complex_gpu.yaml (or CONFIG) for BUDGET s (default 540)
-#   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, tamarl_jax/configs/train_medium_gpu.yaml
-#   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, tamarl_jax/configs/train_medium_gpu.yaml, up to STEPS
+#   bench/gpu_suite.sh learn   TA-MAPPO and MAPPO learning runs on configs/train_simple_gpu.yaml (BUDGET s each)
+#   bench/gpu_suite.sh complex TA-MAPPO on configs/train_complex_gpu.yaml (or CONFIG) for BUDGET s (default 540)
+#   bench/gpu_suite.sh claim   TA-MAPPO (BUDGET s) then MAPPO at the same env steps per seed, configs/train_medium_gpu.yaml
+#   bench/gpu_suite.sh long    TA-MAPPO and MAPPO side by side on one GPU, configs/train_medium_gpu.yaml, up to STEPS
 #                              env steps per seed or BUDGET s each (compare them at the evaluations both reached)
 #   bench/gpu_suite.sh safety  the env step with the safety layer off and active (tp, pairs, backup only), and the layer on the
 #                              wrap scenario and the blind controller (bench/safety.py; time limits sum to ~8 min)
@@ -25,7 +25,7 @@
 #                              first started stops there and is evaluated; JSON and log per variant ($OUT/psweep_I.*);
 #                              CONFIG (simple) and EVAL_EVERY (60 updates) choose the base config and the evaluations
 #   bench/gpu_suite.sh scheduler  TA-MAPPO with the greedy rule and with the learned scheduler at equal env steps
-#                              (tamarl_jax/configs/train_simple_gpu.yaml, STEPS env steps per seed each; bench/sweep.py)
+#                              (configs/train_simple_gpu.yaml, STEPS env steps per seed each; bench/sweep.py)
 # Results go to $OUT (default ./gpu_out): JSON and log per benchmark; metrics.csv,
 # evals.csv and results.json per learning run and the TA-MAPPO rollout GIF.
 # `claim` has run on one H100 (docs/training.md has the figures); `long`, `ablate` and `scheduler` have not run on a GPU yet.
@@ -126,14 +126,14 @@ long | ablate)
   pids=""
   trap 'kill $pids 2>/dev/null' EXIT INT TERM
   for name in $names; do
-    cfg=tamarl_jax/configs/train_medium_gpu.yaml algo=$name key=""
+    cfg=configs/train_medium_gpu.yaml algo=$name key=""
     if [ "$name" = state_only ]; then key=topology_state
     elif [ "$name" = reward_only ]; then key=topology_reward
     elif [ "$name" = discount_only ]; then key=dynamic_discount
     fi
     if [ -n "$key" ]; then  # MAPPO with one of the three TA-MAPPO switches on
       cfg=$work/$name.yaml algo=mappo
-      "$PY" -c "import yaml; d = yaml.safe_load(open('tamarl_jax/configs/train_medium_gpu.yaml')); d['mappo']['$key'] = True; yaml.safe_dump(d, open('$cfg', 'w'))" \
+      "$PY" -c "import yaml; d = yaml.safe_load(open('configs/train_medium_gpu.yaml')); d['mappo']['$key'] = True; yaml.safe_dump(d, open('$cfg', 'w'))" \
         || { echo "could not write $cfg" >&2; exit 1; }
     fi
     "$PY" -m tamarl_jax.cli train --config "$cfg" --algo "$algo" --steps "$STEPS" --time-budget "$BUDGET" \

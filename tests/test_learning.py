@@ -12,7 +12,7 @@ from tamarl_jax.train import build, load_config
 from tamarl_jax.train.runner import evaluator, seed_keys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
+TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
 
 # train_tiny.yaml (2 arms, 1 target, no obstacles) with one control step per schedule
 # step, so a process needs its tip held for 6, 6 and 1 control steps, and a 120-step (6 s)

@@ -27,7 +27,7 @@ SCRIPT = textwrap.dedent('''
 
     out = sys.argv[1]
     assert len(jax.devices()) == 4, jax.devices()
-    data = yaml.safe_load(open(os.path.join(sys.argv[2], "tamarl_jax", "configs", "train_tiny.yaml")))
+    data = yaml.safe_load(open(os.path.join(sys.argv[2], "configs", "train_tiny.yaml")))
     data["env"]["schedule"] = {"time_window": 3}
     cfg = os.path.join(out, "tiny.yaml")
     open(cfg, "w").write(yaml.safe_dump(data))

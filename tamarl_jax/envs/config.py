@@ -8,20 +8,34 @@ keys are errors too (a typo must not silently fall back to a default).
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import os
-from typing import Any, Optional
+import pathlib
+from typing import Any
 
 import yaml
 
-CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")  # package data
+from tamarl_jax.checks import ConfigError, suggest
+
+
+def _config_dir() -> str:
+    """Folder of the shipped YAML configs: that of the installed package ``tamarl_jax.configs`` (a
+    wheel's, or the repository's ``configs/`` through an editable install); in a source tree run
+    without install, the repository's ``configs/`` next to the package."""
+    try:
+        shipped = importlib.resources.files("tamarl_jax.configs")
+    except ModuleNotFoundError:
+        shipped = None
+    if isinstance(shipped, pathlib.Path) and shipped.is_dir():
+        return str(shipped)
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "configs")
+
+
+CONFIG_DIR = _config_dir()
 
 
 SCHEDULER_RULES = ("nearest", "no_cross", "shape_check", "external")
-
-
-class ConfigError(ValueError):
-    """A config field is missing, unknown, of the wrong type or out of range."""
 
 
 def _fail(path: str, allowed: str, value: Any) -> None:
@@ -157,7 +171,7 @@ def _check_keys(path: str, data: dict, cls) -> None:
     names = {f.name for f in dataclasses.fields(cls)}
     for k in data:
         if k not in names:
-            raise ConfigError(f"unknown config field '{path}{k}'; allowed: {sorted(names)}")
+            raise ConfigError(f"unknown config field '{path}{k}'{suggest(k, names)}; allowed: {sorted(names)}")
 
 
 def _section(name: str, data: dict, cls):

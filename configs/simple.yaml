@@ -1,6 +1,7 @@
 # Simple scenario (paper Section 5.1): 4 arms, 4 targets (Tasks 1-4), low obstacle density.
-# Entanglement pressure: mounts 15 cm apart, half the work points beside or behind a neighbour
-# (target_cross), arms that bend down to a 5 cm radius (kappa_max 20 1/m) and can hook around one another.
+# mount_spacing 0.15 and target_cross 0.5: mounts 15 cm apart and half the work points beside or
+# behind a neighbour, so that arms reach across one another.
+# kappa_max 20 1/m: arms bend down to a 5 cm radius and can hook around one another.
 env:
   name: simple
   n_arms: 4

@@ -1,6 +1,7 @@
 # Medium scenario (paper Section 5.1): 6 arms, 6 targets (Tasks 1-6), medium obstacle density.
-# Entanglement pressure: mounts 15 cm apart, work points beside or behind a neighbour (target_cross),
-# arms that bend down to a 5 cm radius (kappa_max 20 1/m) and can hook around one another.
+# mount_spacing 0.15 and target_cross 0.75: mounts 15 cm apart and three quarters of the work
+# points beside or behind a neighbour, so that arms reach across one another.
+# kappa_max 20 1/m: arms bend down to a 5 cm radius and can hook around one another.
 env:
   name: medium
   n_arms: 6

@@ -1,0 +1,1 @@
+"""Scenario and training configs (YAML), shipped in the wheel as the package ``tamarl_jax.configs``."""
