@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from tamarl_jax.algos import critics
-from tamarl_jax.algos.off_policy import Losses, policy_sample
+from tamarl_jax.algos.actor_critic import Losses, policy_sample
 
 
 def make(cfg, action_size: int) -> Losses:

@@ -22,8 +22,10 @@ iteration (a constant for the k-th agent: stop-gradient). The first agent of the
   whose surrogate improves, and whose improvement is at least ``ls_accept_ratio`` of the linear
   prediction is taken; if none is, the agent keeps theta_old.
 
-The rollout, GAE, value normalisation and the critic (V(s, o_j) on arm j's own reward) are
-MAPPO's (``mappo.make_train``); the critic is trained by its own ``epochs`` passes of minibatch
+The rollout, GAE, value normalisation and the critic (V(s, o_j) on arm j's own reward) are the
+on-policy family's (``on_policy.make_train``); the two algorithms are its actor-update plug-ins
+``HAPPO`` and ``HATRPO``, which differ only in the agent step (``happo_step``, ``trpo_step``). The
+critic is trained by its own ``epochs`` passes of minibatch
 Adam steps on the value loss. Each arm's advantage is its own critic's (the arms have individual
 rewards), where HARL's shared-reward tasks use one joint advantage.
 """
@@ -38,7 +40,9 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from tamarl_jax.algos import networks as nets
-from tamarl_jax.algos.mappo import clipped_surrogate, minibatch_epochs, value_loss
+from tamarl_jax.algos.losses import minibatch_epochs, policy_terms, value_loss
+from tamarl_jax.algos.on_policy import ActorUpdate
+from tamarl_jax.checks import ConfigError
 
 
 def agent_params(tree, i):
@@ -130,40 +134,45 @@ def trpo_step(cfg, actor: nets.Actor, p_old, obs, u, logp_old, adv, factor):
     return unravel(flat), info
 
 
+def happo_step(cfg, actor: nets.Actor, tx, p_i, o_opt, obs, u, logp_old, adv, factor, key, n_arms: int):
+    """HAPPO's step of one agent: ``epochs`` passes of minibatch Adam steps on its M-weighted
+    clipped surrogate minus ent_coef times its entropy, minibatches of minibatch_size / n_arms of
+    its transitions; returns (params, optimiser state, info)."""
+    mb_size = cfg.minibatch_size // n_arms
+
+    def loss(p, mb):
+        o, uu, lp, a, f = mb
+        pg, ent, info = policy_terms(actor, p, o, uu, lp, a, cfg.clip_eps, f)
+        return pg - cfg.ent_coef * ent, {k: info[k] for k in ("pg_loss", "entropy", "clip_frac")}
+
+    p_i, o_opt, info = minibatch_epochs(loss, tx, p_i, o_opt, (obs, u, logp_old, adv, factor), key, cfg.epochs,
+                                        mb_size)
+    return p_i, o_opt, jax.tree.map(jnp.mean, info)
+
+
 def sequential_actor_update(cfg, actor: nets.Actor, tx, actor_params, actor_opt, obs, u, logp_old, adv, order,
-                            keys):
+                            keys, agent_step=None):
     """The agents' updates in ``order`` (N,), each from the M-factor of those before it.
 
     obs (B, N, O), u (B, N, A), logp_old (B, N), adv (B, N) are the rollout's agent-transitions
     (B = T * E); ``keys`` (N, 2) the minibatch-shuffle key of each position of the order (HAPPO).
-    Returns (actor params, actor optimiser state, info with ``factor_mean`` (N,): the mean
-    M-factor each position of the order was trained with, and per-agent metrics).
+    ``agent_step(cfg, actor, tx, params_i, opt_i, obs_i, u_i, logp_i, adv_i, factor, key, n_arms)
+    -> (params_i, opt_i, info)`` is the algorithm's step of one agent (``happo_step``; HATRPO's
+    ``trpo_step`` has no optimiser state: ``actor_opt`` None). Returns (actor params, actor
+    optimiser state, info with ``factor_mean`` (N,): the mean M-factor each position of the order
+    was trained with, and per-agent metrics).
     """
     n = obs.shape[1]
-    mb_size = cfg.minibatch_size // n
+    agent_step = happo_step if agent_step is None else agent_step
 
     def one(carry, k):
         params, opt, factor = carry
         i = order[k]
         p_i = agent_params(params, i)
         o_i, u_i, lp_i, a_i = obs[:, i], u[:, i], logp_old[:, i], adv[:, i]
-        if cfg.algo == "hatrpo":
-            p_i, info = trpo_step(cfg, actor, p_i, o_i, u_i, lp_i, a_i, factor)
-        else:
-            def loss(p, mb):
-                o, uu, lp, a, f = mb
-                mean, log_std = actor.apply(p, o)
-                logp = nets.squashed_log_prob(mean, log_std, uu)
-                ratio = jnp.exp(logp - lp)
-                pg = clipped_surrogate(ratio, a, cfg.clip_eps, f)
-                ent = jnp.mean(nets.squashed_entropy(mean, log_std, uu))
-                return pg - cfg.ent_coef * ent, {"pg_loss": pg, "entropy": ent,
-                                                 "clip_frac": jnp.mean((jnp.abs(ratio - 1) > cfg.clip_eps).astype(jnp.float32))}
-
-            o_opt = agent_params(opt, i)
-            p_i, o_opt, info = minibatch_epochs(loss, tx, p_i, o_opt, (o_i, u_i, lp_i, a_i, factor), keys[k],
-                                                cfg.epochs, mb_size)
-            info = jax.tree.map(jnp.mean, info)
+        o_opt = None if opt is None else agent_params(opt, i)
+        p_i, o_opt, info = agent_step(cfg, actor, tx, p_i, o_opt, o_i, u_i, lp_i, a_i, factor, keys[k], n)
+        if opt is not None:
             opt = set_agent_params(opt, i, o_opt)
         mean, log_std = actor.apply(p_i, o_i)
         ratio = jnp.exp(nets.squashed_log_prob(mean, log_std, u_i) - lp_i)
@@ -176,11 +185,17 @@ def sequential_actor_update(cfg, actor: nets.Actor, tx, actor_params, actor_opt,
     return actor_params, actor_opt, info
 
 
+def hatrpo_step(cfg, actor: nets.Actor, tx, p_i, o_opt, obs, u, logp_old, adv, factor, key, n_arms: int):
+    """HATRPO's step of one agent (``trpo_step``; no optimiser state)."""
+    p_i, info = trpo_step(cfg, actor, p_i, obs, u, logp_old, adv, factor)
+    return p_i, o_opt, info
+
+
 def update(cfg, actor: nets.Actor, critic: nets.Critic, tx: optax.GradientTransformation, params: dict, opt_state,
-           vn, batch, key: jax.Array, n_arms: int):
-    """One HAPPO / HATRPO update on the flat ``batch`` (``mappo.Batch``, B = T * E * N with the
-    agent index fastest): the critic's value-loss epochs, then the agents' sequential update in
-    a random order. ``opt_state`` = {"critic": ..., "actor": per-agent stacked (HAPPO only)}.
+           vn, batch, key: jax.Array, n_arms: int, agent_step: Callable = happo_step):
+    """One HAPPO / HATRPO update on the flat ``batch`` (``on_policy.Batch``, B = T * E * N with
+    the agent index fastest): the critic's value-loss epochs, then the agents' sequential update
+    in a random order. ``opt_state`` = {"critic": ..., "actor": per-agent stacked (HAPPO only)}.
     Returns (params, opt_state, metrics averaged over steps and agents)."""
     k_critic, k_order, k_agents = jax.random.split(key, 3)
     c_loss = lambda p, mb: value_loss({"critic": p}, cfg, critic, vn, mb)
@@ -190,7 +205,7 @@ def update(cfg, actor: nets.Actor, critic: nets.Critic, tx: optax.GradientTransf
     order = jax.random.permutation(k_order, n_arms)
     a_params, a_opt, a_info = sequential_actor_update(
         cfg, actor, tx, params["actor"], opt_state.get("actor"), per(batch.obs), per(batch.u), per(batch.log_prob),
-        per(batch.advantage), order, jax.random.split(k_agents, n_arms))
+        per(batch.advantage), order, jax.random.split(k_agents, n_arms), agent_step)
     new_opt = {"critic": c_opt}
     if a_opt is not None:
         new_opt["actor"] = a_opt
@@ -199,3 +214,32 @@ def update(cfg, actor: nets.Actor, critic: nets.Critic, tx: optax.GradientTransf
             "critic_loss": c_info["loss"], "critic_grad_norm": c_info["grad_norm"],
             "loss": c_info["loss"] + a_info.get("loss", 0.0)}
     return {**params, "actor": a_params, "critic": c_params}, new_opt, info
+
+
+def _check(cfg, n_arms: int) -> None:
+    if cfg.minibatch_size % n_arms:
+        raise ConfigError(f"mappo.minibatch_size must be a multiple of n_arms = {n_arms} for {cfg.algo} "
+                          f"(each arm's minibatch is minibatch_size / n_arms), got {cfg.minibatch_size}")
+
+
+def _plugin(agent_step: Callable, actor_opt: bool) -> ActorUpdate:
+    """The actor update of one actor per arm with ``agent_step`` (``actor_opt``: the agents keep
+    Adam states, stacked on the agent axis)."""
+    def init_params(actor, key, obs, n_arms):
+        return jax.vmap(actor.init, in_axes=(0, None))(jax.random.split(key, n_arms), obs)
+
+    def init_opt(tx, params):
+        opt = {"critic": tx.init(params["critic"])}
+        if actor_opt:
+            opt["actor"] = jax.vmap(tx.init)(params["actor"])
+        return opt
+
+    def run(cfg, actor, critic, tx, params, opt_state, vn, batch, key, n_arms, aux_loss=None):
+        return update(cfg, actor, critic, tx, params, opt_state, vn, batch, key, n_arms, agent_step)
+
+    return ActorUpdate(policy=policy, init_params=init_params, init_opt=init_opt, update=run, check=_check,
+                       takes_aux=False)
+
+
+HAPPO = _plugin(happo_step, actor_opt=True)
+HATRPO = _plugin(hatrpo_step, actor_opt=False)

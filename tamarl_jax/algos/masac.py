@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from tamarl_jax.algos import critics
-from tamarl_jax.algos.off_policy import Losses, policy_sample, with_own_action
+from tamarl_jax.algos.actor_critic import Losses, policy_sample, with_own_action
 
 
 def soft_target(reward, discount, next_q_twins, next_log_prob, alpha):

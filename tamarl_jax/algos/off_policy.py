@@ -11,8 +11,9 @@ and ``jax.jit(jax.vmap(trainer.train))(keys)`` trains several seeds in one progr
 buffers included: they are part of the state, so checkpoints carry them and a resumed run
 continues bit for bit.
 
-The algorithms differ only in their networks and losses (``ALGOS``: one module each,
-``maddpg``, ``masac``, ``qddpg``, ``maac``, ``facmac``, returning a ``Losses``). Common to all:
+The algorithms differ only in their networks and losses: one module each (``maddpg``,
+``masac``, ``qddpg``, ``maac``, ``facmac``), whose ``make(cfg, action_size)`` returns an
+``actor_critic.Losses``; ``algos.registry`` pairs each algorithm name with its module. Common to all:
 a parameter-shared actor over the local observations (they carry the arm one-hot); critics on the
 global state and the joint action; observations and global states normalised by running moments
 (``params["obs_norm"]``, updated after each rollout, as in MAPPO); uniform random actions for the
@@ -38,27 +39,35 @@ Each switch is a separate field, for ablations.
 from __future__ import annotations
 
 import dataclasses
-import math
-from typing import Any, Callable, Optional
+from typing import Any, Callable, ClassVar, Optional
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from tamarl_jax.algos.networks import squashed_log_prob
-from tamarl_jax.algos.obs_norm import RunningMoments
+from tamarl_jax.algos.actor_critic import Losses, Sample, policy_sample, polyak, with_own_action
+from tamarl_jax.algos.core import (
+    STATS_KEY,
+    TOPOLOGY_SWITCHES,
+    CommonConfig,
+    Trainer,
+    input_norm_init,
+    input_norm_update,
+    normalise_inputs,
+    make_env_for,
+    step_discount,
+)
 from tamarl_jax.algos.replay import Replay, sample_mixed
 from tamarl_jax.algos.rollout import EnvBatch, reduce_records, step_record
-from tamarl_jax.algos.scheduler import SchedulerConfig
-from tamarl_jax.safety import SafetyConfig
+from tamarl_jax.checks import is_int, is_num, is_widths
+from tamarl_jax.envs import api
 from tamarl_jax.topology import WARNING
 
-TA_SWITCHES = ("topology_state", "topology_reward", "dynamic_discount", "dual_pool")
-FAMILIES = ("maddpg", "masac", "qddpg", "maac", "facmac")
-# algo name -> (loss family, value of every TA switch)
-ALGOS = {**{f: (f, False) for f in FAMILIES}, **{f"ta_{f}": (f, True) for f in FAMILIES}}
-STATS_KEY = "obs_norm"
+__all__ = ["OffPolicyConfig", "OffPolicyState", "make_train", "Losses", "Sample", "policy_sample", "polyak",
+           "with_own_action", "METRIC_KEYS", "TA_SWITCHES"]
+
+TA_SWITCHES = TOPOLOGY_SWITCHES + ("dual_pool",)
 # the off-policy update's metrics (per update; the losses and Q averaged over its gradient steps, NaN
 # before learning starts): replay_size / risky_size rows held by the normal / risky pool,
 # risky_share the share of the sampled batches drawn from the risky pool, risky_transitions the
@@ -67,45 +76,37 @@ METRIC_KEYS = ("critic_loss", "actor_loss", "q_mean", "alpha", "policy_entropy",
                "risky_share", "risky_transitions", "grad_steps")
 
 
-class ConfigError(ValueError):
-    """An off-policy configuration field is out of range; the message names the field."""
-
-
 @dataclasses.dataclass(frozen=True)
-class OffPolicyConfig:
-    """Static configuration of an off-policy run (a YAML ``offpolicy:`` section).
+class OffPolicyConfig(CommonConfig):
+    """Static configuration of an off-policy run (a YAML ``offpolicy:`` section); the fields
+    every algorithm has are ``core.CommonConfig``'s.
 
-    algo: one of ``ALGOS``. scenario / env_overrides: the environment, as in ``MAPPOConfig``.
-    topology_state / topology_reward / dynamic_discount / dual_pool: the TA switches (set from
-    ``algo`` by ``for_algo``). num_envs: parallel envs per seed. rollout_len: env steps per
-    update. num_updates: updates of ``train``. grad_steps: gradient steps per update.
-    batch_size: joint transitions per gradient step (Table 3: 128). buffer_size: rows of the
-    (normal) replay buffer. risky_buffer_size: rows of the risky pool. alpha_mix: the share of a
-    batch drawn from the normal pool (SPEC: 0.7). risky_tp: TP threshold that also makes a
-    transition risky (None: the status alone). learning_starts: env steps per seed of uniform
-    random actions before learning. actor_lr / critic_lr (Table 3: 1e-4) / alpha_lr: Adam rates.
-    gamma: discount per schedule step. tau: Polyak rate of the target networks. max_grad_norm:
-    global-norm gradient clip (0: none). hidden / critic_hidden: MLP widths. explore_noise:
-    standard deviation of the Gaussian exploration noise of the deterministic actors, added
-    before the tanh (in units of the pre-squash action). init_alpha: initial entropy temperature
-    of the stochastic actors; target_entropy: their temperature's target entropy per arm [nats]
-    (None: -A). n_quantiles / huber_kappa: QDDPG's quantiles and Huber threshold. attention_heads
-    / attention_embed: MAAC's critic. mixing_embed: FACMAC's mixer width. reward_scale: factor
-    on the stored rewards. obs_norm / obs_norm_std_min / discount_per_schedule_step / time_limit
-    / reset_pool / safety / dynamic_concurrency: as in ``MAPPOConfig``. scheduler: must be the
-    greedy rule (the learned scheduler trains with MAPPO's on-policy update only).
+    dual_pool: the TA variants' dual experience pool (set from ``algo`` by the registry, like the
+    topology switches). num_envs / rollout_len: parallel envs per seed and env steps per update.
+    grad_steps: gradient steps per update. batch_size: joint transitions per gradient step
+    (Table 3: 128). buffer_size: rows of the (normal) replay buffer. risky_buffer_size: rows of
+    the risky pool. alpha_mix: the share of a batch drawn from the normal pool (0.7).
+    risky_tp: TP threshold that also makes a transition risky (None: the status alone).
+    learning_starts: env steps per seed of uniform random actions before learning. actor_lr /
+    critic_lr (Table 3: 1e-4) / alpha_lr: Adam rates. tau: Polyak rate of the target networks.
+    max_grad_norm: global-norm gradient clip (0: none). critic_hidden: the critics' MLP widths.
+    explore_noise: standard deviation of the Gaussian exploration noise of the deterministic
+    actors, added before the tanh (in units of the pre-squash action). init_alpha: initial
+    entropy temperature of the stochastic actors; target_entropy: their temperature's target
+    entropy per arm [nats] (None: -A). n_quantiles / huber_kappa: QDDPG's quantiles and Huber
+    threshold. attention_heads / attention_embed: MAAC's critic. mixing_embed: FACMAC's mixer
+    width. reward_scale: factor on the stored rewards. scheduler: must be the greedy rule (the
+    learned scheduler trains with the on-policy update only).
     """
 
+    SECTION: ClassVar[str] = "offpolicy"
+
     algo: str = "ta_masac"
-    scenario: str = "simple"
-    env_overrides: dict = dataclasses.field(default_factory=dict)
-    topology_state: bool = True
-    topology_reward: bool = True
-    dynamic_discount: bool = True
-    dual_pool: bool = True
     num_envs: int = 16
     rollout_len: int = 4
     num_updates: int = 1000
+    max_grad_norm: float = 10.0
+    dual_pool: bool = True
     grad_steps: int = 4
     batch_size: int = 128
     buffer_size: int = 50_000
@@ -116,10 +117,7 @@ class OffPolicyConfig:
     actor_lr: float = 1e-4
     critic_lr: float = 1e-4
     alpha_lr: float = 3e-4
-    gamma: float = 0.99
     tau: float = 0.005
-    max_grad_norm: float = 10.0
-    hidden: tuple = (128, 128)
     critic_hidden: tuple = (256, 256)
     explore_noise: float = 0.3
     init_alpha: float = 0.1
@@ -130,26 +128,6 @@ class OffPolicyConfig:
     attention_embed: int = 128
     mixing_embed: int = 32
     reward_scale: float = 1.0
-    obs_norm: bool = True
-    obs_norm_std_min: float = 0.05
-    discount_per_schedule_step: bool = True
-    time_limit: str = "terminal"
-    reset_pool: int = 1
-    safety: SafetyConfig = SafetyConfig()
-    scheduler: SchedulerConfig = SchedulerConfig()
-    dynamic_concurrency: bool = False
-
-    @property
-    def family(self) -> str:
-        return ALGOS[self.algo][0]
-
-    @staticmethod
-    def for_algo(algo: str, **fields) -> "OffPolicyConfig":
-        """Config with the TA switches of ``algo`` and ``fields``."""
-        if algo not in ALGOS:
-            raise ConfigError(f"algo must be one of {sorted(ALGOS)}, got {algo!r}")
-        ta = ALGOS[algo][1]
-        return OffPolicyConfig(algo=algo, **{**{k: ta for k in TA_SWITCHES}, **fields}).validate()
 
     @property
     def env_steps_per_update(self) -> int:
@@ -158,24 +136,12 @@ class OffPolicyConfig:
 
     def validate(self) -> "OffPolicyConfig":
         """Self after checking every field; raises ConfigError naming the first bad field."""
-        def need(ok, field, allowed):
-            if not ok:
-                raise ConfigError(f"offpolicy.{field} must be {allowed}, got {getattr(self, field)!r}")
-
-        is_int = lambda v: isinstance(v, int) and not isinstance(v, bool)
-        is_num = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-        need(self.algo in ALGOS, "algo", f"one of {sorted(ALGOS)}")
-        need(isinstance(self.scenario, str) and bool(self.scenario), "scenario", "a scenario name or YAML path")
-        need(isinstance(self.env_overrides, dict), "env_overrides", "a mapping of env config overrides")
-        need("concurrency" not in self.env_overrides, "env_overrides",
-             "free of 'concurrency' (set offpolicy.dynamic_concurrency)")
-        for f in TA_SWITCHES + ("obs_norm", "discount_per_schedule_step", "dynamic_concurrency"):
-            need(isinstance(getattr(self, f), bool), f, "true or false")
-        for f in ("num_envs", "rollout_len", "num_updates", "grad_steps", "batch_size", "n_quantiles",
-                  "attention_heads", "attention_embed", "mixing_embed"):
+        c = self.check_common()
+        need = c.need
+        c.flags("dual_pool")
+        for f in ("grad_steps", "batch_size", "n_quantiles", "attention_heads", "attention_embed", "mixing_embed"):
             need(is_int(getattr(self, f)) and getattr(self, f) >= 1, f, "an integer >= 1")
         need(is_int(self.learning_starts) and self.learning_starts >= 0, "learning_starts", "an integer >= 0")
-        need(is_int(self.reset_pool) and 0 <= self.reset_pool <= 64, "reset_pool", "an integer in [0, 64]")
         step_rows = self.num_envs
         for f in ("buffer_size", "risky_buffer_size"):
             need(is_int(getattr(self, f)) and step_rows <= getattr(self, f) <= 10_000_000, f,
@@ -184,86 +150,15 @@ class OffPolicyConfig:
         need(self.risky_tp is None or (is_num(self.risky_tp) and self.risky_tp > 0), "risky_tp", "null or > 0")
         for f in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "huber_kappa", "reward_scale"):
             need(is_num(getattr(self, f)) and getattr(self, f) > 0, f, "> 0")
-        need(is_num(self.gamma) and 0 < self.gamma <= 1, "gamma", "in (0, 1]")
         need(is_num(self.tau) and 0 < self.tau <= 1, "tau", "in (0, 1]")
-        need(is_num(self.max_grad_norm) and self.max_grad_norm >= 0, "max_grad_norm", ">= 0 (0: no clip)")
         need(is_num(self.explore_noise) and 0 <= self.explore_noise <= 10, "explore_noise", "in [0, 10]")
         need(self.target_entropy is None or is_num(self.target_entropy), "target_entropy", "null or a number")
-        for f in ("hidden", "critic_hidden"):
-            v = getattr(self, f)
-            need(isinstance(v, tuple) and len(v) >= 1 and all(is_int(h) and h >= 1 for h in v), f,
-                 "a non-empty list of positive integers")
+        need(is_widths(self.critic_hidden), "critic_hidden", "a non-empty list of positive integers")
         need(self.attention_embed % self.attention_heads == 0, "attention_embed",
              f"a multiple of attention_heads = {self.attention_heads}")
-        need(is_num(self.obs_norm_std_min) and 0 < self.obs_norm_std_min <= 1, "obs_norm_std_min", "in (0, 1]")
-        need(self.time_limit in ("terminal", "bootstrap"), "time_limit", "'terminal' or 'bootstrap'")
-        need(isinstance(self.safety, SafetyConfig), "safety", "a SafetyConfig")
-        need(isinstance(self.scheduler, SchedulerConfig) and not self.scheduler.learned, "scheduler",
+        need(not self.scheduler.learned, "scheduler",
              "the greedy rule (the learned scheduler trains with the on-policy algorithms only)")
         return self
-
-
-@struct.dataclass
-class Sample:
-    """A batch of B joint transitions as the losses see it (inputs normalised, rewards scaled):
-    obs / next_obs (B, N, O), global_state / next_global_state (B, G), action (B, N, A),
-    reward (B, N), discount (B,) = gamma_t (1 - terminal)."""
-
-    obs: jax.Array
-    global_state: jax.Array
-    action: jax.Array
-    reward: jax.Array
-    next_obs: jax.Array
-    next_global_state: jax.Array
-    discount: jax.Array
-
-
-@dataclasses.dataclass(frozen=True)
-class Losses:
-    """What an algorithm module provides.
-
-    actor / critic: flax modules; ``actor.apply(p, obs (..., O))`` returns the pre-squash mean
-    (deterministic actors: the action is its tanh) or (mean, log_std) (``stochastic``).
-    critic_init(key, global_state (1, G), obs (1, N, O), action (1, N, A)) -> critic params.
-    critic_loss(critic_params, params, target, sample, key) -> (loss, info) and
-    actor_loss(actor_params, params, sample, key) -> (loss, info), with ``params`` the current
-    parameters (read, not differentiated), ``target`` the target networks' ({"actor", "critic"})
-    and info a dict of scalars (at least ``q_mean``; the stochastic actors' actor_loss also
-    ``log_prob``, the mean log-probability of its fresh actions, for the temperature).
-    """
-
-    actor: Any
-    critic: Any
-    stochastic: bool
-    critic_init: Callable
-    critic_loss: Callable
-    actor_loss: Callable
-
-
-def policy_sample(actor, stochastic: bool, params, obs, key):
-    """(actions tanh(u) (..., N, A), log pi (..., N) or None) of fresh actions of the current
-    policy for the losses: tanh-Gaussian samples, reparameterised, for a stochastic actor; the
-    deterministic action (no noise) otherwise."""
-    if not stochastic:
-        return jnp.tanh(actor.apply(params, obs)), None
-    mean, log_std = actor.apply(params, obs)
-    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
-    return jnp.tanh(u), squashed_log_prob(mean, log_std, u)
-
-
-def with_own_action(own: jax.Array, stored: jax.Array) -> jax.Array:
-    """(..., N, N, A): for every arm j (axis -3) the joint action with arm j's replaced by
-    ``own[..., j, :]`` and the others' kept from ``stored`` (..., N, A): the joint actions at
-    which arm j's centralised critic is evaluated in its own policy gradient (MADDPG; the
-    critics' ``per_arm`` form evaluates arm j's critic at row j only)."""
-    n = own.shape[-2]
-    eye = jnp.eye(n, dtype=bool)[:, :, None]
-    return jnp.where(eye, own[..., None, :, :], stored[..., None, :, :])
-
-
-def polyak(target, online, tau: float):
-    """(1 - tau) target + tau online, leaf by leaf."""
-    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
 
 @struct.dataclass
@@ -289,37 +184,23 @@ def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm > 0 else adam
 
 
-def losses_for(cfg: OffPolicyConfig, action_size: int) -> Losses:
-    """The ``Losses`` of ``cfg.algo``'s family (imported on demand: one module per algorithm)."""
-    import importlib
-
-    return importlib.import_module(f"tamarl_jax.algos.{cfg.family}").make(cfg, action_size)
-
-
-def make_train(config: OffPolicyConfig, env=None):
-    """Build the training functions of ``config`` (``env`` defaults to ``mappo.make_env_for(config)``,
-    whose fields mean the same here):
-    a ``mappo.Trainer`` (init, train_chunk, train, act, collect; no GAE)."""
-    from tamarl_jax.algos.mappo import Trainer, make_env_for, step_discount
-
+def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
+    """Build the training functions of ``config`` with the family ``family`` (a module's
+    ``make(cfg, action_size) -> Losses``); ``env`` defaults to ``core.make_env_for(config)``.
+    Returns a ``core.Trainer`` (init, train_chunk, train, act, collect; no GAE)."""
     cfg = config.validate()
     env = make_env_for(cfg) if env is None else env
     n, a_size = env.n_arms, env.action_size
     envs = EnvBatch(env, cfg.num_envs, cfg.reset_pool, cfg.safety)
     topo_cfg, control_steps = envs.topo_cfg, envs.control_steps
-    layer = envs.layer
-    L = losses_for(cfg, a_size)
+    execute = envs.executor()
+    L = family(cfg, a_size)
     tx_actor = _optimizer(cfg.actor_lr, cfg.max_grad_norm)
     tx_critic = _optimizer(cfg.critic_lr, cfg.max_grad_norm)
     tx_alpha = optax.adam(cfg.alpha_lr)
     target_entropy = -float(a_size) if cfg.target_entropy is None else float(cfg.target_entropy)
 
-    def norm(params, obs, gs=None):
-        """The networks' inputs: ``obs`` (and ``gs``) normalised by ``params["obs_norm"]``."""
-        st = params.get(STATS_KEY)
-        if st is None:
-            return obs, gs
-        return st["obs"].normalize(obs), (None if gs is None else st["global_state"].normalize(gs))
+    norm = normalise_inputs
 
     def explore(params, obs, key, deterministic):
         """Actions (..., N, A) of the current policy on raw observations: tanh of the mean where
@@ -337,9 +218,9 @@ def make_train(config: OffPolicyConfig, env=None):
 
     def example_row(es):
         one = lambda x: x[0]
-        return {"obs": one(es.obs), "global_state": one(es.info["global_state"]),
+        return {"obs": one(es.obs), "global_state": one(api.global_state(es)),
                 "action": jnp.zeros((n, a_size), jnp.float32), "reward": jnp.zeros((n,), jnp.float32),
-                "next_obs": one(es.obs), "next_global_state": one(es.info["global_state"]),
+                "next_obs": one(es.obs), "next_global_state": one(api.global_state(es)),
                 "discount": jnp.zeros((), jnp.float32), "status": jnp.zeros((), jnp.int32)}
 
     def init(key: jax.Array) -> OffPolicyState:
@@ -355,10 +236,7 @@ def make_train(config: OffPolicyConfig, env=None):
             opt["log_alpha"] = tx_alpha.init(params["log_alpha"])
         target = {"actor": params["actor"], "critic": params["critic"]}
         if cfg.obs_norm:
-            params[STATS_KEY] = {
-                "obs": RunningMoments.init(env.observation_size, cfg.obs_norm_std_min).update(es.obs),
-                "global_state": RunningMoments.init(env.global_state_size, cfg.obs_norm_std_min).update(
-                    es.info["global_state"])}
+            params[STATS_KEY] = input_norm_init(env, cfg.obs_norm_std_min, es.obs, api.global_state(es))
         row = example_row(es)
         replay = Replay.init(row, cfg.buffer_size)
         if cfg.dual_pool:
@@ -377,18 +255,16 @@ def make_train(config: OffPolicyConfig, env=None):
         act = explore(params, s.obs, k_act, False)
         uniform = jax.random.uniform(k_rand, act.shape, minval=-1.0, maxval=1.0)
         act = jnp.where(steps < cfg.learning_starts, uniform, act)
-        sinfo = None
-        if layer is not None:
-            act, sinfo = layer(act, s.pipeline_state)
-        gs = s.info["global_state"]
-        status, tp = s.pipeline_state.topo.status, s.pipeline_state.topo.tp
+        act, sinfo = execute(act, s)
+        gs = api.global_state(s)
+        status, tp = api.status(s), api.topological_pressure(s)
         s2, (final_gs, final_obs, next_status), pool_index = envs.step(s, act, pool, pool_index)
-        reward = s2.info["arm_rewards"]
+        reward = api.arm_rewards(s2)
         bad = ~jnp.all(jnp.isfinite(reward), axis=-1) | ~jnp.all(jnp.isfinite(final_obs), axis=(-2, -1))
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
         terminal = s2.done > 0
         if cfg.time_limit == "bootstrap":
-            terminal = terminal & ~(s2.info["truncated"] > 0)
+            terminal = terminal & ~(api.truncated(s2) > 0)
         disc = step_discount(cfg, status, topo_cfg, control_steps) * (1.0 - terminal.astype(jnp.float32))
         rows = {"obs": s.obs, "global_state": gs, "action": act, "reward": cfg.reward_scale * reward,
                 "next_obs": final_obs, "next_global_state": final_gs, "discount": disc,
@@ -474,8 +350,7 @@ def make_train(config: OffPolicyConfig, env=None):
         ready = steps >= cfg.learning_starts
         params, target, opt, info = learn(ts.params, ts.target, ts.opt_state, replay, k, ready)
         if cfg.obs_norm:
-            st = params[STATS_KEY]
-            params = {**params, STATS_KEY: {"obs": st["obs"].update(obs), "global_state": st["global_state"].update(gs)}}
+            params = input_norm_update(params, obs, gs)
         risky_steps = jnp.sum(ep.pop("risky_transitions"))
         metrics = reduce_records(ep, cfg.reset_pool, pool_index)
         pools = replay if cfg.dual_pool else (replay, None)

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from tamarl_jax.algos import critics
-from tamarl_jax.algos.off_policy import Losses, policy_sample, with_own_action
+from tamarl_jax.algos.actor_critic import Losses, policy_sample, with_own_action
 
 
 def quantile_huber_loss(pred: jax.Array, target: jax.Array, kappa: float) -> jax.Array:

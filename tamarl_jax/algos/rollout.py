@@ -13,6 +13,7 @@ from typing import Any, Optional
 import jax
 import jax.numpy as jnp
 
+from tamarl_jax.envs import api
 from tamarl_jax.envs.wrappers import AutoResetWrapper, VmapWrapper
 from tamarl_jax.safety import SafetyConfig, make_layer, safety_metrics
 
@@ -49,16 +50,21 @@ class EnvBatch:
 
     @property
     def topo_cfg(self):
-        return getattr(self.env, "topo_cfg", None)
+        return self.env.topo_cfg
 
     @property
     def control_steps(self) -> int:
-        return getattr(getattr(getattr(self.env, "cfg", None), "schedule", None), "control_steps", 1)
+        return self.env.control_steps
 
     @property
     def layer(self):
         """The seed's safety layer vmapped over the env batch, or None when it is off."""
         return jax.vmap(make_layer(self.env, self.safety)) if self.safety.enabled else None
+
+    def executor(self, action_filter=None):
+        """``make_executor`` of the batch: the action filter on the batch, the safety layer
+        vmapped over it."""
+        return make_executor(self.env, self.safety, action_filter, batched=True)
 
     def reset(self, key: jax.Array):
         """The batch's initial states from one key."""
@@ -78,50 +84,84 @@ class EnvBatch:
         return s2, final, pool_index
 
     def step_held(self, s, act, pool, pool_index, repeat: int, execute, discount):
-        """One transition of the batch: ``repeat`` control steps under the held proposal ``act``
-        (E, N, A), then the auto-reset (from ``pool`` when given). Every control step executes
-        ``execute(act, state) -> (action, safety info or None)`` on its own state, so an action
-        filter or the safety layer acts at every control step. An environment whose episode
-        ends within the repeat is held at its final state for the remaining steps (their
-        results are discarded) and reset once, after the last.
+        """One transition of the batch (``held_step`` on ``venv.step``), then the auto-reset
+        (from ``pool`` when given).
 
         Returns (state after the reset, the pre-reset (global states, observations, topology
-        statuses), the new pool index, reward (E, N): the arm rewards r_i of the live control
-        steps i summed as sum_i (prod_{l<i} g_l) r_i, discount (E,): prod_i g_i over the live
-        steps, with g_i = ``discount(state_i)`` (the per-control-step discount of the state the
-        step starts from), the safety infos stacked over the ``repeat`` steps or None, and live
-        (repeat, E): whether each step belonged to the episode, for ``safety_metrics``). With
-        ``repeat`` 1 this is ``step`` with the step's ``arm_rewards`` and ``discount(s)``."""
-        em = s.info["episode_metrics"]
-        if repeat == 1:
-            a, info = execute(act, s)
-            disc = discount(s)
-            nxt = self.venv.step(s, a)
-            reward = nxt.info["arm_rewards"]
-            live = jnp.ones((1,) + disc.shape, bool)
-            info = None if info is None else jax.tree.map(lambda x: x[None], info)
-        else:
-            # one scan over the repeat, so the env step is compiled once; the first step is
-            # always live (a fresh state still carries the finished episode's done flag)
-            def inner(carry, i):
-                cur, reward, disc = carry
-                live = (i == 0) | (cur.done == 0)
-                a, info = execute(act, cur)
-                g = discount(cur)
-                new = self.venv.step(cur, a)
-                new = new.replace(info={**cur.info, **new.info})  # an env may drop the wrappers' keys
-                keep = lambda x, old: jnp.where(jnp.reshape(live, live.shape + (1,) * (x.ndim - live.ndim)), x, old)
-                reward = reward + jnp.where(live[:, None], disc[:, None] * new.info["arm_rewards"], 0.0)
-                return (jax.tree.map(keep, new, cur), reward, jnp.where(live, disc * g, disc)), (info, live)
-
-            e, n = act.shape[0], act.shape[1]
-            init = (s, jnp.zeros((e, n), jnp.float32), jnp.ones((e,), jnp.float32))
-            (nxt, reward, disc), (info, live) = jax.lax.scan(inner, init, jnp.arange(repeat))
-        final = (nxt.info["global_state"], nxt.obs, nxt.pipeline_state.topo.status)
+        statuses), the new pool index, reward (E, N), discount (E,), the safety infos stacked
+        over the ``repeat`` steps or None, and live (repeat, E)); see ``held_step``."""
+        em = api.episode_metrics(s)
+        nxt, reward, disc, info, live, _ = held_step(self.venv.step, s, act, repeat, execute, discount)
+        final = (api.global_state(nxt), nxt.obs, api.status(nxt))
         if pool is None:
             return self.auto.reset_done(nxt, em), final, pool_index, reward, disc, info, live
         s2, pool_index = self.auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
         return s2, final, pool_index, reward, disc, info, live
+
+
+def make_executor(env, safety: SafetyConfig, action_filter=None, batched: bool = False):
+    """execute(act, state) -> (executed action, safety info or None): the policy's squashed
+    proposal ``act`` ((E,) N, A) through ``action_filter(act, state)`` (when given), then the
+    safety layer of ``safety`` (when enabled; vmapped over the batch where ``batched``).
+    Training and evaluation execute every action through it."""
+    layer = make_layer(env, safety) if safety.enabled else None
+    if layer is not None and batched:
+        layer = jax.vmap(layer)
+
+    def execute(act, s):
+        if action_filter is not None:
+            act = action_filter(act, s)
+        if layer is not None:
+            return layer(act, s.pipeline_state)
+        return act, None
+
+    return execute
+
+
+def held_step(step, s, act, repeat: int, execute, discount, freeze: bool = True):
+    """``repeat`` control steps of ``step(state, action)`` under the held proposal ``act``
+    (..., N, A) from the state ``s`` (one environment, or a batch with ``step`` batched): the
+    one stepping path of the training rollouts and of the evaluation.
+
+    Every control step executes ``execute(act, state) -> (action, safety info or None)`` on its
+    own state, so an action filter or the safety layer acts at every control step. With
+    ``freeze`` an environment whose episode ends within the repeat is held at its final state
+    for the remaining steps (their results are discarded); without it, it keeps stepping (the
+    evaluation, which masks what follows the episode's end itself).
+
+    Returns (state after the last step, reward (..., N): the arm rewards r_i of the live control
+    steps i summed as sum_i (prod_{l<i} g_l) r_i, discount (...): prod_i g_i over the live
+    steps, with g_i = ``discount(state_i)`` (the per-control-step discount of the state the step
+    starts from), the safety infos stacked over the ``repeat`` steps or None, live (repeat,
+    ...): whether each step belonged to the episode, for ``safety_metrics``, and the states after
+    each step stacked (repeat, ...)). With ``repeat`` 1 this is one ``step`` with the step's
+    arm rewards and ``discount(s)``."""
+    if repeat == 1:
+        a, info = execute(act, s)
+        disc = discount(s)
+        nxt = step(s, a)
+        live = jnp.ones((1,) + disc.shape, bool)
+        info = None if info is None else jax.tree.map(lambda x: x[None], info)
+        return nxt, api.arm_rewards(nxt), disc, info, live, jax.tree.map(lambda x: x[None], nxt)
+
+    # one scan over the repeat, so the step is compiled once; the first step is always live (a
+    # fresh state still carries the finished episode's done flag)
+    def inner(carry, i):
+        cur, reward, disc = carry
+        live = (i == 0) | (cur.done == 0)
+        a, info = execute(act, cur)
+        g = discount(cur)
+        new = step(cur, a)
+        new = new.replace(info={**cur.info, **new.info})  # an env may drop the wrappers' keys
+        if freeze:
+            keep = lambda x, old: jnp.where(jnp.reshape(live, live.shape + (1,) * (x.ndim - live.ndim)), x, old)
+            new = jax.tree.map(keep, new, cur)
+        reward = reward + jnp.where(live[..., None], disc[..., None] * api.arm_rewards(new), 0.0)
+        return (new, reward, jnp.where(live, disc * g, disc)), (info, live, new)
+
+    init = (s, jnp.zeros(act.shape[:-1], jnp.float32), jnp.ones(act.shape[:-2], jnp.float32))
+    (nxt, reward, disc), (info, live, trace) = jax.lax.scan(inner, init, jnp.arange(repeat))
+    return nxt, reward, disc, info, live, trace
 
 
 def step_record(s2, reward: jax.Array, bad: jax.Array, sinfo=None, scheduler: bool = False, live=None) -> dict:
@@ -131,8 +171,8 @@ def step_record(s2, reward: jax.Array, bad: jax.Array, sinfo=None, scheduler: bo
     ``nonfinite_steps`` (env steps with a non-finite reward or bootstrap: ``bad`` (E,)), and the
     safety layer's step metrics with ``sinfo`` (over the control steps where ``live`` is true,
     when given: those of a held action, ``EnvBatch.step_held``)."""
-    ep_done = s2.info["episode_done"]
-    em = s2.info["episode_metrics"]
+    ep_done = api.episode_done(s2)
+    em = api.episode_metrics(s2)
     keys = [k for k in EPISODE_KEYS + ("episode_entangle_events",) if k in em]
     if scheduler:
         keys += list(SCHEDULER_EPISODE_KEYS)

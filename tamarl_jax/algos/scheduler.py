@@ -37,7 +37,6 @@ decisions, so that unchanged parameters reproduce the rollout's log-probabilitie
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Optional
 
 import chex
@@ -49,16 +48,13 @@ import optax
 from flax import struct
 
 from tamarl_jax.algos.layers import dense, orthogonal
-from tamarl_jax.algos.losses import clipped_surrogate, weighted_mean
+from tamarl_jax.algos.losses import clipped_surrogate, clipped_value_error, weighted_mean
 from tamarl_jax.algos.value_norm import ValueNorm
+from tamarl_jax.checks import Checker, is_int, is_num
 
 MODES = ("greedy", "learned")
 CARRY_KEY = "scheduler_carry"  # the LSTM carry (c, h) in the env state's info, split with the envs
 NEG = -1e9  # logit of an illegal choice: exp() underflows to 0 without the NaN gradients of -inf
-
-
-class SchedulerConfigError(ValueError):
-    """A scheduler field is out of range; the message names the field and the allowed range."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,8 +66,8 @@ class SchedulerConfig:
     embedding, the LSTM and the score MLPs. lr: Adam step size. epochs: full-batch PPO passes per
     update. clip_eps: PPO clip range. vf_coef / ent_coef: value-loss and entropy weights.
     max_grad_norm: global gradient-norm clip. value_norm_beta: decay of the return moments.
-    The discount is the arms' (``MAPPOConfig.gamma``, eq. 28 with ``dynamic_discount``), per
-    schedule step; GAE's lambda is ``MAPPOConfig.gae_lambda``.
+    The discount is the arms' (the config's ``gamma``, eq. 28 with ``dynamic_discount``), per
+    schedule step; GAE's lambda is the on-policy config's ``gae_lambda``.
     """
 
     mode: str = "greedy"
@@ -85,16 +81,7 @@ class SchedulerConfig:
     value_norm_beta: float = 0.99
 
     def __post_init__(self):
-        def need(ok, field, allowed):
-            if not ok:
-                raise SchedulerConfigError(f"scheduler.{field} must be {allowed}, got {getattr(self, field)!r}")
-
-        def num(v):
-            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-        def integer(v):
-            return isinstance(v, int) and not isinstance(v, bool)
-
+        need, num, integer = Checker("scheduler", self).need, is_num, is_int
         need(self.mode in MODES, "mode", f"one of {list(MODES)}")
         need(integer(self.hidden) and 1 <= self.hidden <= 4096, "hidden", "an integer in [1, 4096]")
         need(num(self.lr) and 0 < self.lr < 1, "lr", "a number in (0, 1)")
@@ -305,10 +292,8 @@ class Scheduler:
         w = flat(rec.decide)
         ratio = jnp.exp(logp - flat(rec.log_prob))
         pg = clipped_surrogate(ratio, flat(adv), c.clip_eps, weight=w)
-        tgt = vn.normalize(flat(ret))
-        v, v_old = flat(v), flat(rec.value_raw)
-        v_clip = v_old + jnp.clip(v - v_old, -c.clip_eps, c.clip_eps)
-        v_loss = 0.5 * weighted_mean(jnp.maximum(jnp.square(v - tgt), jnp.square(v_clip - tgt)), w)
+        v_loss = 0.5 * weighted_mean(clipped_value_error(flat(v), flat(rec.value_raw), vn.normalize(flat(ret)),
+                                                         c.clip_eps), w)
         entropy = weighted_mean(ent, w)
         total = pg + c.vf_coef * v_loss - c.ent_coef * entropy
         kl = weighted_mean((ratio - 1) - jnp.log(jnp.maximum(ratio, 1e-30)), w)

@@ -138,6 +138,11 @@ class ArmsEnv(Env):
         return self.cfg.schedule.time_window * self.cfg.schedule.control_steps
 
     @property
+    def control_steps(self) -> int:
+        """Control steps per schedule step."""
+        return self.cfg.schedule.control_steps
+
+    @property
     def reach(self) -> ReachTable:
         """Static-equilibrium tip table of one arm (computed once per physics config)."""
         return self._reach
@@ -332,9 +337,9 @@ def _cached(cfg: EnvConfig) -> ArmsEnv:
     return ArmsEnv(cfg)
 
 
-def make_env(name: str = "simple", **overrides) -> ArmsEnv:
-    """Environment for scenario ``name`` ("simple", "medium", "complex" or a YAML path), with
-    config overrides, e.g. ``make_env("simple", schedule={"time_window": 40})``."""
+def make_arms_env(name: str = "simple", **overrides) -> ArmsEnv:
+    """The arms environment of scenario ``name`` ("simple", "medium", "complex" or a YAML path),
+    with config overrides, e.g. ``make_arms_env("simple", schedule={"time_window": 40})``."""
     return _cached(load(name, **overrides))
 
 
@@ -347,6 +352,6 @@ def _layout_sampler(env: ArmsEnv):
 
 def eval_layouts(name_or_env, n: int, seed: int = 0) -> Layout:
     """A fixed, reproducible batch of ``n`` evaluation layouts (leading axis n)."""
-    env = name_or_env if isinstance(name_or_env, ArmsEnv) else make_env(name_or_env)
+    env = name_or_env if isinstance(name_or_env, ArmsEnv) else make_arms_env(name_or_env)
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     return _layout_sampler(env)(keys)

@@ -65,6 +65,7 @@ class PointMassEnv(Env):
     action_size = 2
     observation_size = 8
     global_state_size = 9
+    control_steps = 1
 
     @property
     def max_episode_steps(self) -> int:

@@ -61,7 +61,7 @@ def make_baseline(name: str, scenario: str = "simple", **overrides):
     scheduler rule of that name (``schedule.rule``): a process waits rather than go to an arm whose
     path crosses another arm seen from above (no_cross), or whose static shape at the target would
     touch or link with another arm (shape_check)."""
-    from tamarl_jax.envs.arms_env import make_env
+    from tamarl_jax.envs.arms_env import make_arms_env as make_env
 
     if name not in BASELINES:
         raise ValueError(f"policy must be one of {list(BASELINES)}, got {name!r}")

@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Optional
+
+from tamarl_jax.checks import Checker, is_num
 
 MODES = ("off", "monitor", "active")
 CONSTRAINTS = ("tp", "pairs", "none")
-
-
-class SafetyConfigError(ValueError):
-    """A safety-layer field is out of range; the message names the field and the allowed range."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,12 +54,7 @@ class SafetyConfig:
     backup_tau: Optional[float] = 0.4
 
     def __post_init__(self):
-        def need(ok, field, allowed):
-            if not ok:
-                raise SafetyConfigError(f"safety.{field} must be {allowed}, got {getattr(self, field)!r}")
-
-        def num(v):
-            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        need, num = Checker("safety", self).need, is_num
 
         need(self.mode in MODES, "mode", f"one of {list(MODES)}")
         need(self.constraint in CONSTRAINTS, "constraint", f"one of {list(CONSTRAINTS)}")

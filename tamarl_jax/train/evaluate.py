@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tamarl_jax.algos.rollout import held_step, make_executor
 from tamarl_jax.envs import eval_layouts
 
 EVAL_KEYS = ("completion_rate", "episode_entangled", "episode_entangle_events", "idle_rate", "episode_return",
@@ -26,13 +27,16 @@ SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safet
 
 
 def _episode_parts(env, act, safety=None, schedule=None, hold: int = 1):
-    """(start(params, layout, key) -> carry, step(params, carry) -> (carry, pipeline state)) of
-    one evaluation episode, the pieces of ``_episode_fn``'s episode; the carry's second element
-    is the metrics dict that the episode returns."""
-    from tamarl_jax.safety import make_layer
-
+    """(start(params, layout, key) -> carry, step(params, carry) -> (carry, pipeline states of
+    the ``hold`` control steps)) of one evaluation episode, the pieces of ``_episode_fn``'s
+    episode; the carry's second element is the metrics dict that the episode returns. A step is
+    one decision of the policy: its proposal held for ``hold`` control steps and executed
+    through the training rollout's own path (``rollout.held_step``, ``rollout.make_executor``:
+    the safety layer acts at every control step)."""
     weights = term_weights(env)
-    layer = make_layer(env, safety) if safety is not None and safety.enabled else None
+    layer_on = safety is not None and safety.enabled
+    execute = make_executor(env, safety) if layer_on else (lambda a, _: (a, None))
+    no_discount = lambda st: jnp.ones(st.done.shape, jnp.float32)
 
     def start(params, layout, key):
         s = env.reset_to(layout, key)
@@ -40,64 +44,69 @@ def _episode_parts(env, act, safety=None, schedule=None, hold: int = 1):
             s = schedule[0](s)
         final = {k: s.metrics[k] for k in EVAL_KEYS}
         final.update({f"reward_{k}": jnp.zeros((), jnp.float32) for k in weights})
-        if layer is not None:
+        if layer_on:
             final.update({k: jnp.zeros((), jnp.float32) for k in SAFETY_SUMS})
-        held = jnp.zeros((env.n_arms, env.action_size), jnp.float32) if hold > 1 else None
-        return s, final, jnp.zeros((), bool), held
+        return s, final, jnp.zeros((), bool)
 
-    def step(params, carry):
-        s, final, seen, held = carry
-        if schedule is not None:
-            s = schedule[1](params, s)
-        proposal = act(params, s)
-        if hold > 1:  # the policy's proposal is held; the layer acts on it at every step
-            proposal = jnp.where(s.pipeline_state.t % hold == 0, proposal, held)
-        a = proposal
-        if layer is not None:
-            a, info = layer(proposal, s.pipeline_state)
-        s2 = env.step(s, a)
+    def record(carry, x):
+        """Fold one control step's state (and safety info) into the episode's metrics."""
+        final, seen = carry
+        s2, info = x
         first = (s2.done > 0) & ~seen
         new = {k: jnp.where(first, s2.metrics[k], final[k]) for k in EVAL_KEYS}
         new.update({f"reward_{k}": final[f"reward_{k}"] + jnp.where(seen, 0.0, w * s2.metrics[f"r_{k}"])
                     for k, w in weights.items()})
-        if layer is not None:
+        if layer_on:
             live = jnp.where(seen, 0.0, 1.0)
             new["safety_moved"] = final["safety_moved"] + live * jnp.sum(info.moved.astype(jnp.float32))
             new["safety_correction"] = final["safety_correction"] + live * jnp.sum(info.correction)
             new["safety_agent_steps"] = final["safety_agent_steps"] + live * info.moved.shape[0]
             new["safety_qp_fallbacks"] = final["safety_qp_fallbacks"] + live * info.fallback.astype(jnp.float32)
             new["safety_backup"] = final["safety_backup"] + live * jnp.sum(info.backup.astype(jnp.float32))
-        return (s2, new, seen | (s2.done > 0), proposal if hold > 1 else held), s2.pipeline_state
+        return (new, seen | (s2.done > 0)), None
+
+    def step(params, carry):
+        s, final, seen = carry
+        if schedule is not None:
+            s = schedule[1](params, s)
+        s2, _, _, info, _, trace = held_step(env.step, s, act(params, s), hold, execute, no_discount, freeze=False)
+        (final, seen), _ = jax.lax.scan(record, (final, seen), (trace, info))
+        return (s2, final, seen), trace.pipeline_state
 
     return start, step
 
 
 def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int = 1):
     """episode(params, layout, key) -> (final metrics, stacked pipeline states) with actions
-    ``act(params, brax_state)`` taken at every ``hold``-th control step (t % hold == 0) and held
-    in between (a policy trained with ``action_repeat`` = hold; the held proposal goes through
-    the safety layer at every step, as in training), after ``schedule`` (``(init(state) -> state, decide(params,
-    state) -> state)``, the learned scheduler; None: the environment's own rule) has assigned
-    processes at each decision point, passed through the safety layer of ``safety`` (a
-    ``SafetyConfig``; None or mode "off": no layer); see ``make_evaluator``. With a layer the
-    metrics add ``safety_moved`` (arm-steps moved by more than epsilon, or that would have been
-    in monitor mode), ``safety_correction`` (sum of the per-arm correction norms) and
-    ``safety_agent_steps`` (arm-steps) and ``safety_qp_fallbacks`` (steps whose QP failed and the
-    one-constraint projection stood in) and ``safety_backup`` (arm-steps under the backup action),
-    each summed up to the step where the episode ended."""
+    ``act(params, brax_state)`` taken at every ``hold``-th control step and held in between (a
+    policy trained with ``action_repeat`` = hold; the held proposal goes through the safety
+    layer at every step, as in training), after ``schedule`` (``(init(state) -> state,
+    decide(params, state) -> state)``, the learned scheduler; None: the environment's own rule)
+    has assigned processes at each decision point, passed through the safety layer of
+    ``safety`` (a ``SafetyConfig``; None or mode "off": no layer); see ``make_evaluator``. With
+    a layer the metrics add ``safety_moved`` (arm-steps moved by more than epsilon, or that
+    would have been in monitor mode), ``safety_correction`` (sum of the per-arm correction
+    norms) and ``safety_agent_steps`` (arm-steps) and ``safety_qp_fallbacks`` (steps whose QP
+    failed and the one-constraint projection stood in) and ``safety_backup`` (arm-steps under the
+    backup action), each summed up to the step where the episode ended."""
     start, step = _episode_parts(env, act, safety, schedule, hold)
 
     def episode(params, layout, key):
         carry, traj = jax.lax.scan(lambda c, _: step(params, c), start(params, layout, key), None,
-                                   env.max_episode_steps)
-        return carry[1], traj
+                                   _decisions(env, hold))
+        return carry[1], _control_steps(traj, env.max_episode_steps)
 
     return episode
 
 
-def _hold(trainer) -> int:
-    """Control steps each action of ``trainer``'s policy is held (its config's action_repeat)."""
-    return getattr(trainer.config, "action_repeat", 1)
+def _decisions(env, hold: int) -> int:
+    """Decisions of an episode: its control steps in groups of ``hold`` (the last one complete)."""
+    return -(-env.max_episode_steps // hold)
+
+
+def _control_steps(traj, n: int):
+    """Pipeline states stacked (decisions, hold, ...) as the first ``n`` control steps (n, ...)."""
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], traj)
 
 
 def _policy(trainer):
@@ -142,7 +151,7 @@ def make_evaluator(trainer, n_episodes: int, seed: int):
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
     start, step = _episode_parts(env, _policy(trainer), trainer.config.safety.for_evaluation(),
-                                 _schedule(trainer), _hold(trainer))
+                                 _schedule(trainer), trainer.hold)
 
     # the two policies as 2 n episodes of one vmap (flag per episode)
     layouts2 = jax.tree.map(lambda x: jnp.concatenate([x, x]), layouts)
@@ -157,7 +166,8 @@ def make_evaluator(trainer, n_episodes: int, seed: int):
             c2, ps = batched(params_b, c)
             return c2, jax.tree.map(lambda x: x[0, 0], ps)  # seed 0, layout 0, deterministic
 
-        carry, traj = jax.lax.scan(tick, carry, None, env.max_episode_steps)
+        carry, traj = jax.lax.scan(tick, carry, None, _decisions(env, trainer.hold))
+        traj = _control_steps(traj, env.max_episode_steps)
         both = carry[1]
         det = jax.tree.map(lambda x: x[:, :n_episodes], both)
         sto = jax.tree.map(lambda x: x[:, n_episodes:], both)
@@ -178,7 +188,7 @@ def evaluate_scripted(env, policy, n_episodes: int, seed: int, safety=None) -> d
 
 
 def summarize(per_seed: dict) -> dict:
-    """Per-seed SPEC metrics (lists over seeds): entanglement_rate (% episodes with an
+    """Per-seed evaluation metrics (lists over seeds; docs/metrics.md): entanglement_rate (% episodes with an
     entanglement event), completion_rate / idle_rate (%), eval_reward (mean episode_return_eval),
     constraint violation counts per episode, nan_rate (% episodes); with the safety layer
     intervention_rate (% of arm-steps moved by more than epsilon, mean over episodes),
