@@ -1,10 +1,10 @@
 """Learning at equal env steps for variants of one training config (a hyperparameter sweep).
 
-Each variant is the config with some fields replaced (the algorithm's fields by name: ``mappo``
-or ``offpolicy``; ``run``, ``scheduler`` and ``safety`` fields as ``run.<name>``,
-``scheduler.<name>``, ``safety.<name>``; the scenario's top-level fields as ``env.<name>``;
-values parsed as YAML; ``algo=<name>`` first switches the algorithm, its section of the config
-file then applying), trained for ``--steps`` env steps per seed with the same seeds, and
+Each variant is the config with some fields replaced, written as ``tamarl train``'s dotted
+overrides and parsed by the same code (``run.<name>``, ``scheduler.<name>``, ``safety.<name>``,
+``env.<path>``; a bare name is a field of the algorithm's own section, ``mappo`` or
+``offpolicy``; values parsed as YAML; ``algo=<name>`` switches the algorithm, its section of the
+config file then applying), trained for ``--steps`` env steps per seed with the same seeds, and
 evaluated every ``--eval-every`` updates on the config's fixed layouts. Prints the
 deterministic and stochastic evaluation completion and entanglement of every variant at
 every evaluation, with the throughput, and writes them as JSON (``--out``) and CSV
@@ -32,9 +32,9 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np
-import yaml
 
 from bench.common import hardware, write_json
+from tamarl_jax.algos import registry
 from tamarl_jax.train import load_config, run_training
 
 
@@ -51,54 +51,19 @@ def split_top(text: str) -> list[str]:
     return parts + [cur]
 
 
-def _number(text: str):
-    """``text`` parsed as YAML (numbers, lists, booleans, strings), with the floats that YAML 1.1
-    reads as strings ("1e-3", no dot) read as floats."""
-    value = yaml.safe_load(text)
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            return value
-    return value
-
-
-def parse_variant(text: str, mcfg, rcfg, config: str | None = None):
-    """(name, algorithm config, RunConfig) of one ``field=value,...`` variant ("base": unchanged);
-    an ``algo=<name>`` part reloads ``config`` with that algorithm first."""
-    m, r, env_o = {}, {}, {}
-    nested = {"scheduler": {}, "safety": {}}
+def parse_variant(text: str, config: str):
+    """(name, algorithm config, RunConfig) of one ``field=value,...`` variant ("base": unchanged):
+    ``config`` with the parts applied as the CLI's dotted overrides (``train.config``), a bare
+    field name standing for the algorithm's own section (``lr=1e-3`` is ``mappo.lr=1e-3`` for
+    the on-policy algorithms), ``algo=<name>`` switching the algorithm first."""
     parts = [p.strip() for p in split_top(text) if p.strip() and p.strip() != "base"]
-    for part in [p for p in parts if p.startswith("algo=")]:
-        mcfg, _ = load_config(config or "simple", algo=part.split("=", 1)[1])
-    for part in [p for p in parts if not p.startswith("algo=")]:
-        if "=" not in part:
-            raise SystemExit(f"--variants: {part!r} is not field=value")
-        field, value = part.split("=", 1)
-        value = _number(value)
-        if isinstance(value, list):
-            value = tuple(value)
-        section, _, name = field.partition(".")
-        if name and section == "run":
-            target, obj, field = r, rcfg, name
-        elif name and section == "env":
-            env_o[name] = value  # checked when the variant's environment is built
-            continue
-        elif name and section in nested:
-            target, obj, field = nested[section], getattr(mcfg, section), name
-        else:
-            target, obj = m, mcfg
-        if not hasattr(obj, field):
-            raise SystemExit(f"--variants: unknown field {field!r} of {type(obj).__name__}")
-        target[field] = value
-    if env_o:
-        m["env_overrides"] = {**mcfg.env_overrides, **env_o}
-    for section, fields in nested.items():
-        if fields:
-            m[section] = dataclasses.replace(getattr(mcfg, section), **fields)
-    mcfg = dataclasses.replace(mcfg, **m).validate()
-    rcfg = dataclasses.replace(rcfg, **r)
-    rcfg.validate()
+    algo = next((p.split("=", 1)[1].strip() for p in parts if p.startswith("algo=")), None)
+    section = registry.config_section(algo or load_config(config)[0].algo)
+    dotted = [p if p.startswith("algo=") or "." in p.split("=", 1)[0] else f"{section}.{p}" for p in parts]
+    try:
+        mcfg, rcfg = load_config(config, overrides=dotted)
+    except ValueError as e:
+        raise SystemExit(f"--variants {text!r}: {e}") from None
     return text.strip() or "base", mcfg, rcfg
 
 
@@ -124,7 +89,7 @@ def main(argv=None) -> None:
     ap.add_argument("--out", help="write results JSON here")
     ap.add_argument("--csv", help="write one row per variant and evaluation here")
     args = ap.parse_args(argv)
-    mcfg0, rcfg0 = load_config(args.config)
+    rcfg0 = load_config(args.config)[1]
     if rcfg0.devices == "auto":  # before hardware() starts JAX's backends
         from tamarl_jax.train.sharding import request_host_devices
 
@@ -133,7 +98,7 @@ def main(argv=None) -> None:
     print(f"hardware: {hw}")
     rows, runs = [], []
     for text in [v for v in args.variants.split(";") if v.strip()]:
-        name, mcfg, rcfg = parse_variant(text, mcfg0, rcfg0, args.config)
+        name, mcfg, rcfg = parse_variant(text, args.config)
         per_update = mcfg.env_steps_per_update
         updates = -(-args.steps // per_update)
         mcfg = dataclasses.replace(mcfg, num_updates=updates)

@@ -32,17 +32,17 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax
 
 from bench.common import csv_ints, hardware, write_json
-from tamarl_jax.algos import MAPPOConfig, make_train
-from tamarl_jax.algos.off_policy import ALGOS as OFF_POLICY, OffPolicyConfig
+from tamarl_jax.algos import OffPolicyConfig, config_for, make_train
+from tamarl_jax.algos.registry import get
 from tamarl_jax.train import build
 
 
 def off_policy_config(scenario: str, algo: str, num_envs: int, rollout_len: int, updates: int, grad_steps: int,
                       batch_size: int) -> OffPolicyConfig:
     """An off-policy config that learns from its first update (learning_starts 0)."""
-    return OffPolicyConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
-                                    num_updates=updates, grad_steps=grad_steps, batch_size=batch_size,
-                                    learning_starts=0)
+    return config_for(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
+                      num_updates=updates, grad_steps=grad_steps, batch_size=batch_size,
+                      learning_starts=0)
 
 
 def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: int, updates: int, epochs: int,
@@ -50,12 +50,12 @@ def measure(scenario: str, algo: str, seeds: int, num_envs: int, rollout_len: in
             action_repeat: int = 1) -> dict:
     """Figures of one configuration; ``minibatch`` 0 keeps MAPPOConfig's default minibatch size
     (or the whole batch where that does not divide it)."""
-    off = algo in OFF_POLICY
+    off = get(algo).replay
     if off:
         cfg = off_policy_config(scenario, algo, num_envs, rollout_len, updates, grad_steps, batch_size)
     else:
-        cfg = MAPPOConfig.for_algo(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
-                                   num_updates=updates, epochs=epochs, action_repeat=action_repeat)
+        cfg = config_for(algo, scenario=scenario, num_envs=num_envs, rollout_len=rollout_len,
+                         num_updates=updates, epochs=epochs, action_repeat=action_repeat)
     tr = make_train(cfg) if not off else None
     n = (tr.env if tr else build(cfg).trainer.env).n_arms
     batch = rollout_len * num_envs * n

@@ -8,9 +8,6 @@ import math
 import os
 import sys
 
-# algos.registry.ALGOS, likewise
-ALGOS = ("mappo", "ta_mappo", "happo", "hatrpo", "maddpg", "ta_maddpg", "masac", "ta_masac", "qddpg", "ta_qddpg",
-         "maac", "ta_maac", "facmac", "ta_facmac")
 BASELINES = ("reach", "no_cross", "shape_check")  # envs.scripted.BASELINES, repeated so that parsing does not import JAX
 SAFETY_MODES = ("off", "monitor", "active")  # safety.MODES, likewise
 SAFETY_CONSTRAINTS = ("tp", "pairs", "none")  # safety.CONSTRAINTS, likewise
@@ -53,15 +50,18 @@ def _positive(name):
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="tamarl", description="Train and evaluate MAPPO / TA-MAPPO on the soft-arm env.")
+    from tamarl_jax.algos import registry
+
+    p = argparse.ArgumentParser(prog="tamarl", description="Train and evaluate multi-agent policies of soft arms.")
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train several seeds under vmap, checkpointing between chunks")
     t.add_argument("--config", default="simple",
-                   help="training YAML path, or the name of a shipped config: simple (default), simple_hour, "
-                        "simple_hour_backup (the same without the entropy bonus, behind the safety layer's backup "
-                        "stage), simple_full "
-                        "(TA-MAPPO's full configuration), simple_gpu, medium_gpu, complex_gpu, tiny")
-    t.add_argument("--algo", choices=ALGOS, help="override the config's algo")
+                   help="training YAML path, or the name of a shipped config in configs/: simple (default), "
+                        "simple_hour, simple_hour_backup, simple_full, simple_gpu, medium_gpu, complex_gpu, tiny")
+    t.add_argument("--algo", choices=registry.names(), help="override the config's algo")
+    t.add_argument("overrides", nargs="*", metavar="SECTION.FIELD=VALUE",
+                   help="dotted overrides of the config, validated like the YAML, e.g. mappo.ent_coef=0.02 "
+                        "run.seeds=5 env.schedule.time_window=40")
     t.add_argument("--seeds", type=_positive("--seeds"), help="number of seeds trained together")
     t.add_argument("--steps", type=_positive("--steps"),
                    help="env steps per seed; sets num_updates = ceil(steps / (num_envs * rollout_len * action_repeat))")
@@ -109,8 +109,19 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _parse(argv):
+    """The arguments; ``train``'s dotted overrides may stand anywhere among its options."""
+    p = parser()
+    args, rest = p.parse_known_args(argv)
+    if rest and (args.command != "train" or any(a.startswith("-") or "=" not in a for a in rest)):
+        p.error(f"unrecognized arguments: {' '.join(rest)}")
+    if args.command == "train":
+        args.overrides = list(args.overrides) + rest
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    args = _parse(argv)
     from tamarl_jax.train.config import TrainConfigError, load_config
 
     try:
@@ -122,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
 
             init_distributed()
 
-            mcfg, rcfg = load_config(args.config, algo=args.algo, seeds=args.seeds)
+            mcfg, rcfg = load_config(args.config, algo=args.algo, seeds=args.seeds, overrides=args.overrides)
             if args.resume and args.force:
                 raise TrainConfigError("--resume continues the run in --out and --force replaces it: give one of them")
             if args.safety is not None:

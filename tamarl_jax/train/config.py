@@ -1,10 +1,14 @@
 """Training-run configuration: a YAML file with ``algo``, ``scenario``, ``env`` (env config
-overrides), ``mappo`` (``MAPPOConfig`` fields: the on-policy algorithms), ``offpolicy``
-(``algos.off_policy.OffPolicyConfig`` fields: the off-policy algorithms), ``safety``
-(``safety.SafetyConfig`` fields), ``scheduler`` (``algos.scheduler.SchedulerConfig`` fields) and
-``run`` (``RunConfig`` fields) sections. A file may hold both algorithm sections, so one config
-serves every algorithm: the section of the chosen ``algo`` is used, the other is checked for
-unknown fields and otherwise unused."""
+overrides), one section per algorithm family (``mappo``: ``MAPPOConfig`` fields, the on-policy
+algorithms; ``offpolicy``: ``OffPolicyConfig`` fields, the off-policy algorithms; the sections
+are those of ``algos.registry``), ``safety`` (``safety.SafetyConfig`` fields), ``scheduler``
+(``algos.scheduler.SchedulerConfig`` fields) and ``run`` (``RunConfig`` fields). A file may hold
+every algorithm section, so one config serves every algorithm: the section of the chosen
+``algo`` is used, the others are checked for unknown fields and otherwise unused.
+
+Dotted overrides (``section.field=value``, ``env.schedule.time_window=40``, ``algo=mappo``; the
+value parsed as YAML) change the parsed mapping before it is validated, so they are checked
+exactly like the file (``apply_overrides``)."""
 
 from __future__ import annotations
 
@@ -14,16 +18,15 @@ from typing import Any
 
 import yaml
 
+import copy
+
 from tamarl_jax.algos import registry
-from tamarl_jax.algos.mappo import ConfigError, MAPPOConfig
-from tamarl_jax.algos.off_policy import ConfigError as OffPolicyConfigError
-from tamarl_jax.algos.off_policy import OffPolicyConfig
-from tamarl_jax.algos.scheduler import SchedulerConfig, SchedulerConfigError
-from tamarl_jax.safety import SafetyConfig, SafetyConfigError
+from tamarl_jax.algos.scheduler import SchedulerConfig
+from tamarl_jax.checks import Checker, ConfigError, is_int, suggest, unknown_field
+from tamarl_jax.safety import SafetyConfig
 
-
-class TrainConfigError(ConfigError):
-    """A training config file or argument is invalid; the message names the field."""
+# the package's one configuration error, under the name the training API has always used
+TrainConfigError = ConfigError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,41 +60,44 @@ class RunConfig:
     devices: int | str = 1
 
     def validate(self) -> "RunConfig":
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if f.name in ("gif", "tensorboard"):
-                if not isinstance(v, bool):
-                    raise TrainConfigError(f"run.{f.name} must be true or false, got {v!r}")
-                continue
-            if f.name == "max_wall_s":
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
-                    raise TrainConfigError(f"run.max_wall_s must be a number of seconds >= 0 (0: no budget), got {v!r}")
-                continue
-            if f.name == "devices":
-                if v != "auto" and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
-                    raise TrainConfigError(f"run.devices must be an integer >= 1 or \"auto\", got {v!r}")
-                continue
-            lo = 0 if f.name in ("seed", "eval_every", "eval_seed") else 1
-            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-                raise TrainConfigError(f"run.{f.name} must be an integer >= {lo}, got {v!r}")
-        if self.eval_every % self.chunk_updates:
-            raise TrainConfigError(f"run.eval_every must be a multiple of run.chunk_updates = {self.chunk_updates}, "
-                                   f"got {self.eval_every}")
+        c = Checker("run", self)
+        c.flags("gif", "tensorboard")
+        v = self.max_wall_s
+        c.need(not isinstance(v, bool) and isinstance(v, (int, float)) and v >= 0, "max_wall_s",
+               "a number of seconds >= 0 (0: no budget)")
+        c.need(self.devices == "auto" or (is_int(self.devices) and self.devices >= 1), "devices",
+               'an integer >= 1 or "auto"')
+        for f in ("seeds", "seed", "chunk_updates", "eval_every", "eval_episodes", "eval_seed", "gif_frames",
+                  "keep_checkpoints"):
+            lo = 0 if f in ("seed", "eval_every", "eval_seed") else 1
+            c.need(is_int(getattr(self, f)) and getattr(self, f) >= lo, f, f"an integer >= {lo}")
+        c.need(self.eval_every % self.chunk_updates == 0, "eval_every",
+               f"a multiple of run.chunk_updates = {self.chunk_updates}")
         return self
 
 
-TOP_KEYS = ("algo", "scenario", "env", "mappo", "offpolicy", "safety", "scheduler", "run")
+TOP_KEYS = ("algo", "scenario", "env") + registry.sections() + ("safety", "scheduler", "run")
+# an algorithm config's fields that a config file sets at the top level or in their own section
+SET_ELSEWHERE = {"algo", "scenario", "env_overrides", "safety", "scheduler"}
+SECTION_CLASSES = {"safety": SafetyConfig, "scheduler": SchedulerConfig, "run": RunConfig}
+
+
+def _section_class(name: str):
+    """The dataclass whose fields make up section ``name``."""
+    if name in SECTION_CLASSES:
+        return SECTION_CLASSES[name]
+    return next(r.config_class for r in registry.TABLE.values() if r.config_class.SECTION == name)
 
 
 def _fields(section: str, data: Any, cls) -> dict:
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise TrainConfigError(f"{section} must be a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{section} must be a mapping, got {type(data).__name__}")
     names = {f.name for f in dataclasses.fields(cls)}
     for k in data:
         if k not in names:
-            raise TrainConfigError(f"unknown field {section}.{k}; allowed: {sorted(names)}")
+            raise unknown_field(section, k, names - SET_ELSEWHERE)
     out = dict(data)
     for k in ("hidden", "critic_hidden"):
         if k in out and isinstance(out[k], list):
@@ -99,48 +105,102 @@ def _fields(section: str, data: Any, cls) -> dict:
     return out
 
 
-def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, updates: int | None = None
-              ) -> tuple[MAPPOConfig | OffPolicyConfig, RunConfig]:
-    """(MAPPOConfig or OffPolicyConfig, as ``algo`` needs, and RunConfig) from a parsed config
-    mapping and command-line overrides (``updates``: num_updates)."""
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """(key path, value) of one ``a.b.c=value`` override; the value is parsed as YAML."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must be key=value, e.g. mappo.lr=1e-3 or run.seeds=5")
+    key, _, raw = text.partition("=")
+    path = key.strip().split(".")
+    if not all(path):
+        raise ConfigError(f"override {text!r}: the key must be dotted field names, e.g. mappo.lr")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"override {text!r}: the value is not valid YAML ({str(e).splitlines()[0]})") from None
+    if isinstance(value, str) and any(c in value for c in "eE"):
+        try:  # YAML 1.1 reads 1e-3 (no dot) as a string; a number was meant
+            value = float(value)
+        except ValueError:
+            pass
+    return path, value
+
+
+def apply_overrides(data: dict, overrides) -> dict:
+    """A copy of the config mapping ``data`` with the dotted ``overrides`` set (see
+    ``parse_override``). The first key must be a top-level field; a section's field must be one
+    of its class's (one line naming the section and the nearest valid name otherwise); ``env``
+    takes any depth (the environment's loader checks its fields)."""
+    data = copy.deepcopy(data)
+    for text in overrides:
+        path, value = parse_override(text)
+        top = path[0]
+        if top not in TOP_KEYS:
+            raise unknown_field("", top, TOP_KEYS)
+        if top in ("algo", "scenario"):
+            if len(path) > 1:
+                raise ConfigError(f"override {text!r}: {top} has no fields (write {top}=...)")
+            data[top] = value
+            continue
+        if len(path) == 1:
+            raise ConfigError(f"override {text!r}: name a field of {top}, e.g. {top}.<field>=value")
+        if top != "env":
+            names = {f.name for f in dataclasses.fields(_section_class(top))}
+            if path[1] not in names:
+                raise unknown_field(top, path[1], names - SET_ELSEWHERE)
+            if len(path) > 2:
+                raise ConfigError(f"override {text!r}: {top}.{path[1]} has no fields")
+        node = data
+        for i, k in enumerate(path[:-1]):
+            nxt = node.get(k)
+            if nxt is None:
+                nxt = node[k] = {}
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"override {text!r}: {'.'.join(path[:i + 1])} is not a mapping")
+            node = nxt
+        node[path[-1]] = value
+    return data
+
+
+def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, updates: int | None = None,
+              overrides=()) -> tuple[Any, RunConfig]:
+    """(the chosen algorithm's config, as its registry row names, and RunConfig) from a parsed
+    config mapping, dotted ``overrides`` and command-line overrides (``updates``: num_updates)."""
     if not isinstance(data, dict):
-        raise TrainConfigError(f"config top level must be a mapping, got {type(data).__name__}")
+        raise ConfigError(f"config top level must be a mapping, got {type(data).__name__}")
+    data = apply_overrides(data, overrides)
     for k in data:
         if k not in TOP_KEYS:
-            raise TrainConfigError(f"unknown top-level field {k!r}; allowed: {list(TOP_KEYS)}")
+            raise unknown_field("", k, TOP_KEYS)
     algo = algo or data.get("algo", "ta_mappo")
-    if algo not in registry.ALGOS:
-        raise TrainConfigError(f"algo must be one of {list(registry.ALGOS)}, got {algo!r}")
+    if algo not in registry.TABLE:
+        raise ConfigError(f"algo must be one of {list(registry.TABLE)}, got {algo!r}{suggest(algo, registry.TABLE)}")
     env = data.get("env") or {}
     if not isinstance(env, dict):
-        raise TrainConfigError(f"env must be a mapping of env config overrides, got {type(env).__name__}")
-    sections = {"mappo": _fields("mappo", data.get("mappo"), MAPPOConfig),
-                "offpolicy": _fields("offpolicy", data.get("offpolicy"), OffPolicyConfig)}
+        raise ConfigError(f"env must be a mapping of env config overrides, got {type(env).__name__}")
+    sections = {name: _fields(name, data.get(name), _section_class(name)) for name in registry.sections()}
     for name, sec in sections.items():
         for k in ("algo", "scenario", "env_overrides"):
             if k in sec:
-                raise TrainConfigError(f"{name}.{k} is set at the top level ({'env' if k == 'env_overrides' else k}:)")
+                raise ConfigError(f"{name}.{k} is set at the top level ({'env' if k == 'env_overrides' else k}:)")
     section = registry.config_section(algo)
-    mappo = sections[section]
+    fields = sections[section]
     if updates is not None:
-        mappo["num_updates"] = updates
+        fields["num_updates"] = updates
     run = _fields("run", data.get("run"), RunConfig)
     if seeds is not None:
         run["seeds"] = seeds
+    if "safety" in fields:
+        raise ConfigError(f"{section}.safety is set at the top level (safety:)")
+    if "scheduler" in fields:
+        raise ConfigError(f"{section}.scheduler is set at the top level (scheduler:)")
     try:
-        if "safety" in mappo:
-            raise TrainConfigError(f"{section}.safety is set at the top level (safety:)")
-        if "scheduler" in mappo:
-            raise TrainConfigError(f"{section}.scheduler is set at the top level (scheduler:)")
         safety = SafetyConfig(**_fields("safety", data.get("safety"), SafetyConfig))
         scheduler = SchedulerConfig(**_fields("scheduler", data.get("scheduler"), SchedulerConfig))
-        mcfg = registry.config_class(algo).for_algo(algo, scenario=data.get("scenario", "simple"), env_overrides=env, safety=safety,
-                                    scheduler=scheduler, **mappo)
+        mcfg = registry.config_for(algo, scenario=data.get("scenario", "simple"), env_overrides=env, safety=safety,
+                                   scheduler=scheduler, **fields)
         rcfg = RunConfig(**run).validate()
-    except (ConfigError, OffPolicyConfigError, SafetyConfigError, SchedulerConfigError) as e:
-        raise TrainConfigError(str(e)) from None
     except TypeError as e:
-        raise TrainConfigError(f"bad config value: {e}") from None
+        raise ConfigError(f"bad config value: {e}") from None
     return mcfg, rcfg
 
 
@@ -148,7 +208,7 @@ DEFAULT_CONFIG = "simple"
 
 
 def config_names() -> list[str]:
-    """Names of the training configs shipped with the package (``tamarl_jax/configs/train_<name>.yaml``)."""
+    """Names of the training configs shipped with the package (``configs/train_<name>.yaml``, installed as the package ``tamarl_jax.configs``)."""
     from tamarl_jax.envs.config import CONFIG_DIR
 
     return sorted(f[len("train_"):-len(".yaml")] for f in os.listdir(CONFIG_DIR)
@@ -157,7 +217,7 @@ def config_names() -> list[str]:
 
 def resolve_config(name_or_path: str) -> str:
     """Path of a training config given as a YAML path, or as the name of a shipped one
-    (``simple`` or ``train_simple`` -> ``tamarl_jax/configs/train_simple.yaml``), so that
+    (``simple`` or ``train_simple`` -> ``configs/train_simple.yaml``), so that
     ``tamarl train --config simple`` works from any directory."""
     from tamarl_jax.envs.config import CONFIG_DIR
 
@@ -170,23 +230,23 @@ def resolve_config(name_or_path: str) -> str:
         shipped = os.path.join(CONFIG_DIR, f"train_{name}.yaml")
         if os.path.exists(shipped):
             return shipped
-    raise TrainConfigError(f"config file not found: {name_or_path} (give a YAML path, or the name of a shipped "
+    raise ConfigError(f"config file not found: {name_or_path} (give a YAML path, or the name of a shipped "
                            f"config: {', '.join(config_names())})")
 
 
-def load_config(path: str = DEFAULT_CONFIG, **overrides) -> tuple[MAPPOConfig | OffPolicyConfig, RunConfig]:
+def load_config(path: str = DEFAULT_CONFIG, **overrides) -> tuple[Any, RunConfig]:
     """Parse and validate a training YAML (a path or a shipped config's name, see
-    ``resolve_config``); ``overrides`` as in ``from_dict``."""
+    ``resolve_config``); ``overrides`` as in ``from_dict`` (``overrides=[...]``: dotted ones)."""
     path = resolve_config(path)
     with open(path) as f:
         try:
             data = yaml.safe_load(f) or {}
         except yaml.YAMLError as e:
-            raise TrainConfigError(f"{path}: not valid YAML: {e}") from None
+            raise ConfigError(f"{path}: not valid YAML: {e}") from None
     return from_dict(data, **overrides)
 
 
-def to_dict(mcfg: MAPPOConfig | OffPolicyConfig, rcfg: RunConfig) -> dict:
+def to_dict(mcfg, rcfg: RunConfig) -> dict:
     """The config mapping that ``from_dict`` turns back into (mcfg, rcfg)."""
     m = dataclasses.asdict(mcfg)
     section = registry.config_section(mcfg.algo)
