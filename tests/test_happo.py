@@ -17,8 +17,14 @@ from jax.flatten_util import ravel_pytree
 
 from tamarl_jax import topology as topo
 from tamarl_jax.algos import happo as H
-from tamarl_jax.algos import mappo as M
 from tamarl_jax.algos import networks as nets
+from tamarl_jax.algos.losses import clipped_surrogate, minibatch_epochs
+from tamarl_jax.algos.mappo import ppo_update
+from tamarl_jax.algos.on_policy import Batch
+from tamarl_jax.algos.registry import config_for, make_train
+from tamarl_jax.algos.rollout import EPISODE_KEYS
+from tamarl_jax.algos.value_norm import ValueNorm
+from tamarl_jax.checks import ConfigError
 from tests.test_training_wiring import _PS, _Topo
 
 OBS, ACT = 3, 2
@@ -39,7 +45,7 @@ def _problem(seed, n_agents, b=32, hidden=(6,)):
 
 
 def _cfg(algo, **kw):
-    return M.MAPPOConfig.for_algo(algo, **{"minibatch_size": 8, "epochs": 2, "lr": 3e-3, **kw})
+    return config_for(algo, **{"minibatch_size": 8, "epochs": 2, "lr": 3e-3, **kw})
 
 
 def test_m_factor_is_the_product_of_the_earlier_agents_ratios():
@@ -67,9 +73,9 @@ def test_m_factor_is_the_product_of_the_earlier_agents_ratios():
         o, uu, lp, a, f = mb
         mean, log_std = actor.apply(p, o)
         ratio_ = jnp.exp(nets.squashed_log_prob(mean, log_std, uu) - lp)
-        return M.clipped_surrogate(ratio_, a, cfg.clip_eps, f), {}
+        return clipped_surrogate(ratio_, a, cfg.clip_eps, f), {}
 
-    p0, _, _ = M.minibatch_epochs(loss, tx, H.agent_params(params, 0), H.agent_params(opt, 0),
+    p0, _, _ = minibatch_epochs(loss, tx, H.agent_params(params, 0), H.agent_params(opt, 0),
                                   (obs[:, 0], u[:, 0], logp[:, 0], adv[:, 0], jnp.asarray(r2, jnp.float32)), keys[1],
                                   cfg.epochs, 8)
     for x, y in zip(jax.tree.leaves(p0), jax.tree.leaves(H.agent_params(new, 0))):
@@ -151,11 +157,11 @@ def test_happo_with_one_agent_is_ppo_on_the_same_batch():
     critic = nets.Critic(hidden=(4,))
     gs = jnp.zeros((obs.shape[0], 2))
     p_ppo = {"actor": H.agent_params(params, 0), "critic": critic.init(jax.random.PRNGKey(1), gs, obs[:, 0])}
-    batch = M.Batch(obs=obs[:, 0], global_state=gs, u=u[:, 0], log_prob=logp[:, 0], value_raw=jnp.zeros(obs.shape[0]),
+    batch = Batch(obs=obs[:, 0], global_state=gs, u=u[:, 0], log_prob=logp[:, 0], value_raw=jnp.zeros(obs.shape[0]),
                     advantage=adv[:, 0], target=jnp.zeros(obs.shape[0]), status=jnp.zeros(obs.shape[0], jnp.int32),
                     next_status=jnp.zeros(obs.shape[0], jnp.int32))
-    vn = M.ValueNorm.init(0.99)
-    p_ppo, _, _ = M.ppo_update(dataclasses.replace(cfg, algo="mappo"), actor, critic, tx, p_ppo, tx.init(p_ppo), vn,
+    vn = ValueNorm.init(0.99)
+    p_ppo, _, _ = ppo_update(dataclasses.replace(cfg, algo="mappo"), actor, critic, tx, p_ppo, tx.init(p_ppo), vn,
                                batch, key)
     for x, y in zip(jax.tree.leaves(p_ppo["actor"]), jax.tree.leaves(H.agent_params(p_h, 0))):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
@@ -169,11 +175,12 @@ class TargetEnv:
 
     n_arms, action_size, observation_size, global_state_size = 2, 1, 3, 2
     topo_cfg = topo.TopoConfig()
-    ep_len = 4
+    ep_len = max_episode_steps = 4
+    control_steps = 1
 
     def _state(self, t, key, reward, done):
         c = jax.random.uniform(key, (2,), minval=-0.8, maxval=0.8)
-        metrics = {k: jnp.zeros(()) for k in M.EPISODE_KEYS + ("episode_entangle_events",)}
+        metrics = {k: jnp.zeros(()) for k in EPISODE_KEYS + ("episode_entangle_events",)}
         info = {"global_state": c, "arm_rewards": reward, "truncated": jnp.zeros(())}
         obs = jnp.stack([jnp.stack([c[0], 1.0, 0.0]), jnp.stack([c[1], 0.0, 1.0])])
         return State(pipeline_state=_PS(t=t, key=key, topo=_Topo(status=jnp.zeros((), jnp.int32))), obs=obs,
@@ -194,9 +201,9 @@ class TargetEnv:
 def test_each_learns_a_small_continuous_task_and_resumes_exactly(tmp_path, algo):
     from tamarl_jax.train import checkpoint as ckpt
 
-    cfg = M.MAPPOConfig.for_algo(algo, num_envs=16, rollout_len=8, minibatch_size=64, hidden=(16,), lr=3e-3,
+    cfg = config_for(algo, num_envs=16, rollout_len=8, minibatch_size=64, hidden=(16,), lr=3e-3,
                                  obs_norm=False, reset_pool=4)
-    tr = M.make_train(cfg, env=TargetEnv())
+    tr = make_train(cfg, env=TargetEnv())
     chunk = jax.jit(lambda t: tr.train_chunk(t, 10))
     ts0 = tr.init(jax.random.PRNGKey(0))
     obs = jnp.stack([jnp.stack([c, jnp.ones_like(c) * (j == 0), jnp.ones_like(c) * (j == 1)], -1)
@@ -227,12 +234,13 @@ def test_each_learns_a_small_continuous_task_and_resumes_exactly(tmp_path, algo)
     ("ls_accept_ratio", -0.1, r"mappo.ls_accept_ratio must be in \[0, 1\)"),
 ])
 def test_bad_trust_region_fields_are_refused(field, value, match):
-    with pytest.raises(M.ConfigError, match=match):
-        M.MAPPOConfig.for_algo("hatrpo", **{field: value})
+    with pytest.raises(ConfigError, match=match):
+        config_for("hatrpo", **{field: value})
 
 
 def test_happo_minibatch_must_split_evenly_over_the_arms():
-    with pytest.raises(M.ConfigError, match="multiple of n_arms = 2 for happo"):
-        M.MAPPOConfig.for_algo("happo", num_envs=3, rollout_len=2, minibatch_size=3).check_batch(2)
-    with pytest.raises(M.ConfigError, match="algo must be one of"):
-        M.MAPPOConfig.for_algo("hasac")
+    with pytest.raises(ConfigError, match="multiple of n_arms = 2 for happo"):
+        H.HAPPO.check(config_for("happo", num_envs=3, rollout_len=2, minibatch_size=3), 2)
+    H.HAPPO.check(config_for("happo", num_envs=3, rollout_len=2, minibatch_size=4), 2)  # a multiple: accepted
+    with pytest.raises(ConfigError, match="algo must be one of"):
+        config_for("hasac")

@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 from scipy import integrate, stats
 
 from tamarl_jax.algos import networks as nets
-from tamarl_jax.algos.mappo import MAPPOConfig, _optimizer
+from tamarl_jax.algos.on_policy import MAPPOConfig
+from tamarl_jax.algos.on_policy import optimizer as _optimizer
 from tamarl_jax.algos.obs_norm import RunningMoments
 
 

@@ -12,10 +12,14 @@ from scipy.stats import norm
 
 from tamarl_jax.algos import MAPPOConfig, ValueNorm, gae, squashed_log_prob
 from tamarl_jax.algos import networks as nets
-from tamarl_jax.algos.mappo import Batch, ConfigError, _optimizer, ppo_loss, ppo_update
+from tamarl_jax.algos.mappo import ppo_loss, ppo_update
+from tamarl_jax.algos.on_policy import Batch
+from tamarl_jax.algos.on_policy import optimizer as _optimizer
+from tamarl_jax.algos.registry import config_for
+from tamarl_jax.checks import ConfigError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
+TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
 
 
 def gae_reference(r, v, d, g, last, lam):
@@ -108,21 +112,21 @@ def test_config_rejects_bad_fields_naming_them(field, value):
 
 
 def test_config_defaults_are_ta_mappo():
-    from tamarl_jax.algos.mappo import ALGOS
+    from tamarl_jax.algos.registry import get
 
     assert MAPPOConfig().algo == "ta_mappo"
-    assert {k: getattr(MAPPOConfig(), k) for k in ALGOS["ta_mappo"]} == ALGOS["ta_mappo"]
+    assert {k: getattr(MAPPOConfig(), k) for k in get("ta_mappo").switches} == get("ta_mappo").switches
 
 
 def test_config_presets_and_batch_divisibility():
     assert MAPPOConfig().lr == 1e-4 and MAPPOConfig().gamma == 0.99 and MAPPOConfig().gae_lambda == 0.95
     assert MAPPOConfig().clip_eps == 0.10 and MAPPOConfig().minibatch_size == 128
-    plain = MAPPOConfig.for_algo("mappo")
+    plain = config_for("mappo")
     assert not (plain.topology_state or plain.topology_reward or plain.dynamic_discount)
-    ta = MAPPOConfig.for_algo("ta_mappo")
+    ta = config_for("ta_mappo")
     assert ta.topology_state and ta.topology_reward and ta.dynamic_discount
     with pytest.raises(ConfigError, match="algo"):
-        MAPPOConfig.for_algo("qmix")
+        config_for("qmix")
     cfg = MAPPOConfig(num_envs=3, rollout_len=5, minibatch_size=128)
     with pytest.raises(ConfigError, match="mappo.minibatch_size must divide .* = 60"):
         cfg.check_batch(4)
@@ -237,28 +241,28 @@ def test_tiny_training_run_seeds_under_vmap(tiny):
 def test_discount_is_per_schedule_step():
     """gamma and eq. 28 are per schedule step: over control_steps control steps the product of the
     per-step discounts is the schedule-step value; the switch restores the per-step values."""
-    from tamarl_jax.algos.mappo import step_discount
+    from tamarl_jax.algos.core import step_discount
     from tamarl_jax.topology import TopoConfig
 
     status = jnp.array([0, 1, 2])
-    ta = MAPPOConfig.for_algo("ta_mappo")
+    ta = config_for("ta_mappo")
     g = np.asarray(step_discount(ta, status, TopoConfig(), 4))
     np.testing.assert_allclose(g ** 4, [0.99, 0.95, 0.90], rtol=1e-6)
-    plain = MAPPOConfig.for_algo("mappo", discount_per_schedule_step=False)
+    plain = config_for("mappo", discount_per_schedule_step=False)
     np.testing.assert_allclose(np.asarray(step_discount(plain, status, TopoConfig(), 4)), 0.99, rtol=1e-7)
-    np.testing.assert_allclose(np.asarray(step_discount(MAPPOConfig.for_algo("mappo"), status, TopoConfig(), 5)) ** 5,
+    np.testing.assert_allclose(np.asarray(step_discount(config_for("mappo"), status, TopoConfig(), 5)) ** 5,
                                0.99, rtol=1e-6)
 
 
 def test_time_limit_is_terminal_with_time_left_or_bootstrapped_without():
     """Either the window end is terminal and the critic sees the time left, or it is bootstrapped
     with gamma V(s_T) and the time left is hidden; never both."""
-    from tamarl_jax.algos.mappo import make_env_for, truncation_bootstrap
+    from tamarl_jax.algos.core import make_env_for, truncation_bootstrap
 
     gamma, trunc = jnp.array([0.9, 0.9]), jnp.array([1.0, 0.0])
     v = jnp.array([[2.0, 4.0], [2.0, 4.0]])
-    term = MAPPOConfig.for_algo("mappo")
-    boot = MAPPOConfig.for_algo("mappo", time_limit="bootstrap")
+    term = config_for("mappo")
+    boot = config_for("mappo", time_limit="bootstrap")
     np.testing.assert_array_equal(np.asarray(truncation_bootstrap(term, gamma, trunc, v)), 0.0)
     np.testing.assert_allclose(np.asarray(truncation_bootstrap(boot, gamma, trunc, v)), [[1.8, 3.6], [0.0, 0.0]], rtol=1e-6)
     env_t, env_b = make_env_for(term), make_env_for(boot)

@@ -10,8 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tamarl_jax.algos import critics
+from tamarl_jax.algos import critics, facmac, maac, maddpg, masac, qddpg
 from tamarl_jax.algos import off_policy as OP
+from tamarl_jax.algos.registry import config_for, make_train
+from tamarl_jax.checks import ConfigError
 from tamarl_jax.algos.masac import soft_target
 from tamarl_jax.algos.maddpg import td_target
 from tamarl_jax.algos.qddpg import quantile_huber_loss
@@ -24,6 +26,7 @@ from tamarl_jax.topology import dynamic_discount
 # alone: MAAC 49 against 61 s, QDDPG 24 against 36 s; compile and run not timed apart here, see
 # tests/test_learning.py for that split on the arms task); with XLA's fusion emitters, as
 # measured (the rest of the suite turns them off).
+FAMILIES = {"maddpg": maddpg, "masac": masac, "qddpg": qddpg, "maac": maac, "facmac": facmac}
 COMPILE_OPTIONS = {"xla_backend_optimization_level": 1, "xla_cpu_use_fusion_emitters": True}
 
 
@@ -148,8 +151,8 @@ def test_critic_loss_bootstraps_the_target_networks_with_the_stored_discount(alg
     target critic and (MADDPG) target actor at s', times the stored discount per transition (a
     terminal transition, d = 0, regresses on its reward alone); the online networks' parameters
     differ from the targets', so swapping them would show."""
-    cfg = OP.OffPolicyConfig.for_algo(algo, hidden=(8,), critic_hidden=(8,))
-    L = OP.losses_for(cfg, 2)
+    cfg = config_for(algo, hidden=(8,), critic_hidden=(8,))
+    L = FAMILIES[algo.removeprefix("ta_")].make(cfg, 2)
     b, n, o, g = 6, 3, 5, 4
     k = jax.random.split(jax.random.PRNGKey(0), 8)
     smp = OP.Sample(obs=jax.random.normal(k[0], (b, n, o)), global_state=jax.random.normal(k[1], (b, g)),
@@ -177,9 +180,9 @@ def test_critic_loss_bootstraps_the_target_networks_with_the_stored_discount(alg
 
 def test_transitions_store_the_dynamic_discount_and_cut_it_at_terminal_steps():
     env = PointMassEnv(horizon=3)
-    cfg = OP.OffPolicyConfig.for_algo("ta_maddpg", num_envs=4, rollout_len=6, buffer_size=64, risky_buffer_size=64,
+    cfg = config_for("ta_maddpg", num_envs=4, rollout_len=6, buffer_size=64, risky_buffer_size=64,
                                       learning_starts=10_000, hidden=(8,), critic_hidden=(8,))
-    tr = OP.make_train(cfg, env)
+    tr = make_train(cfg, env)
     normal, risky = jax.jit(lambda ts: tr.collect(ts)[0])(tr.init(jax.random.PRNGKey(1)))
     for pool in (normal, risky):
         k = int(pool.size)
@@ -230,8 +233,8 @@ def test_attention_critic_is_invariant_to_the_order_of_the_other_arms():
     ("risky_tp", -1.0, "offpolicy.risky_tp must be null or > 0"),
 ])
 def test_bad_off_policy_fields_are_refused(field, value, match):
-    with pytest.raises(OP.ConfigError, match=match):
-        OP.OffPolicyConfig.for_algo("ta_masac", **{field: value})
+    with pytest.raises(ConfigError, match=match):
+        config_for("ta_masac", **{field: value})
 
 
 def test_shipped_config_serves_off_policy_algorithms_and_round_trips():
@@ -279,10 +282,10 @@ def test_each_algorithm_learns_the_point_mass_task_and_resumes_exactly(tmp_path,
     from tamarl_jax.train import checkpoint as ckpt
 
     env = PointMassEnv()
-    cfg = OP.OffPolicyConfig.for_algo(algo, num_envs=8, rollout_len=5, grad_steps=5, batch_size=64, buffer_size=5000,
+    cfg = config_for(algo, num_envs=8, rollout_len=5, grad_steps=5, batch_size=64, buffer_size=5000,
                                       risky_buffer_size=1000, learning_starts=400, actor_lr=1e-3, critic_lr=1e-3,
                                       hidden=(64, 64), critic_hidden=(64, 64), attention_embed=32, tau=0.01)
-    tr = OP.make_train(cfg, env)
+    tr = make_train(cfg, env)
     ts0 = jax.jit(tr.init, compiler_options=COMPILE_OPTIONS)(jax.random.PRNGKey(0))
     evaluate = _evaluator(tr, env)
     before = evaluate(ts0.params)

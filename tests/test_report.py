@@ -49,10 +49,9 @@ def test_every_reported_metric_is_described_and_documented():
     for k in keys:
         assert describe(k)
         assert f"`{k}`" in doc, f"{k} is not in docs/metrics.md"
-    from tamarl_jax.algos.off_policy import METRIC_KEYS
-    from tamarl_jax.train.runner import LOG_KEYS
+    from tamarl_jax.algos import registry
 
-    for k in LOG_KEYS + METRIC_KEYS:
+    for k in {k for name in registry.names() for k in registry.log_keys(name)}:
         assert f"`{k}`" in doc, f"training metric {k} is not in docs/metrics.md"
 
 

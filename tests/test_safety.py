@@ -13,7 +13,8 @@ from hypothesis import given, settings, strategies as st
 from scipy.optimize import minimize
 
 from tamarl_jax import physics
-from tamarl_jax.safety import SafetyConfig, SafetyConfigError, make_layer, project_halfspace, project_qp
+from tamarl_jax.checks import ConfigError
+from tamarl_jax.safety import SafetyConfig, make_layer, project_halfspace, project_qp
 from tamarl_jax.safety.risk import linearise, lookahead_params, pair_linking, predict_shapes
 
 N_DIM = 6
@@ -332,7 +333,7 @@ def test_off_mode_passes_actions_through():
 ])
 def test_bad_safety_configs_are_refused(field, value, match):
     kw = field if isinstance(field, dict) else {field: value}
-    with pytest.raises(SafetyConfigError, match=match.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(ConfigError, match=match.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[").replace("]", r"\]")):
         SafetyConfig(**kw)
 
 

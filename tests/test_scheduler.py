@@ -15,10 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tamarl_jax.algos import mappo as M
 from tamarl_jax.algos import scheduler as S
+from tamarl_jax.algos.core import make_env_for
 from tamarl_jax.algos.gae import gae
+from tamarl_jax.algos.registry import make_train
 from tamarl_jax.algos.value_norm import ValueNorm
+from tamarl_jax.checks import ConfigError
 from tamarl_jax.envs import make_env
 from tamarl_jax.envs import tasks as T
 from tamarl_jax.topology import TopoConfig, n_concurrent
@@ -368,7 +370,7 @@ def test_training_update_with_the_learned_scheduler():
     update's replay of the LSTM from the stored carry reproduces the rollout's log-probabilities
     (its first pass runs the rollout's parameters), finite losses, new scheduler parameters, and
     a carry in the environment state that moved."""
-    tr = M.make_train(_learned_cfg())
+    tr = make_train(_learned_cfg())
     ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
     ts2, m = jax.jit(lambda s: tr.train_chunk(s, 1))(ts)
     for key in S.METRIC_KEYS:
@@ -383,9 +385,9 @@ def test_training_update_with_the_learned_scheduler():
 
 
 def test_scheduler_config_errors():
-    with pytest.raises(S.SchedulerConfigError, match=r"scheduler.mode must be one of \['greedy', 'learned'\]"):
+    with pytest.raises(ConfigError, match=r"scheduler.mode must be one of \['greedy', 'learned'\]"):
         S.SchedulerConfig(mode="lstm")
-    with pytest.raises(S.SchedulerConfigError, match=r"scheduler.epochs must be an integer in \[1, 100\]"):
+    with pytest.raises(ConfigError, match=r"scheduler.epochs must be an integer in \[1, 100\]"):
         S.SchedulerConfig(epochs=0)
     with pytest.raises(TrainConfigError, match="scheduler.lr must be a number in"):
         from_dict({"scheduler": {"mode": "learned", "lr": -1.0}})
@@ -393,13 +395,13 @@ def test_scheduler_config_errors():
         from_dict({"scheduler": {"cell": "gru"}})
     with pytest.raises(TrainConfigError, match="mappo.scheduler is set at the top level"):
         from_dict({"mappo": {"scheduler": {"mode": "learned"}}})
-    with pytest.raises(M.ConfigError, match="mappo.rollout_len must be a multiple of schedule.control_steps = 2"):
-        M.make_train(dataclasses.replace(_learned_cfg(), rollout_len=9, minibatch_size=4))
+    with pytest.raises(ConfigError, match="mappo.rollout_len must be a multiple of schedule.control_steps = 2"):
+        make_train(dataclasses.replace(_learned_cfg(), rollout_len=9, minibatch_size=4))
     with pytest.raises(TrainConfigError, match="set mappo.dynamic_concurrency"):
         from_dict({"env": {"concurrency": True}})
     full, _ = load_config("simple_full")  # TA-MAPPO's full configuration
     assert full.scheduler.learned and full.dynamic_concurrency and full.safety.mode == "active"
     assert full.topology_state and full.topology_reward and full.dynamic_discount and full.risk_head_coef == 0.02
     cfg, _ = from_dict({"mappo": {"dynamic_concurrency": True}, "scheduler": {"mode": "learned"}})
-    env = M.make_env_for(cfg)
+    env = make_env_for(cfg)
     assert env.cfg.concurrency and env.cfg.schedule.rule == "external"

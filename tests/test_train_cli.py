@@ -16,7 +16,7 @@ from tamarl_jax.train import checkpoint as ckpt
 from tamarl_jax.train.runner import seed_keys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = os.path.join(ROOT, "tamarl_jax", "configs", "train_tiny.yaml")
+TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +66,7 @@ def test_resume_reproduces_uninterrupted_run(tmp_path, short_tiny, monkeypatch):
     state, metrics and evaluation as the uninterrupted run; resuming with another config fails.
     The cut run evaluates after its one chunk (eval_every 2) and takes that evaluation as its
     final one instead of running it twice."""
-    from tamarl_jax.train import runner
+    from tamarl_jax.train import callbacks, runner
 
     mcfg, rcfg = load_config(short_tiny)
     rcfg = dataclasses.replace(rcfg, eval_every=0, gif=False)
@@ -77,9 +77,12 @@ def test_resume_reproduces_uninterrupted_run(tmp_path, short_tiny, monkeypatch):
     budget = dataclasses.replace(rcfg, max_wall_s=250.0, eval_every=2)
     calls = []
     real_eval = runner.run_eval
-    monkeypatch.setattr(runner, "run_eval", lambda *a, **k: calls.append(a[0]) or real_eval(*a, **k))
+    counted = lambda *a, **k: calls.append(a[0]) or real_eval(*a, **k)
+    for module in (runner, callbacks):  # the final evaluation and the periodic one
+        monkeypatch.setattr(module, "run_eval", counted)
     cut = run_training(mcfg, budget, str(tmp_path / "c"), log=quiet, clock=clock)
-    monkeypatch.setattr(runner, "run_eval", real_eval)
+    for module in (runner, callbacks):
+        monkeypatch.setattr(module, "run_eval", real_eval)
     assert len(calls) == 1 and [e["update"] for e in cut["evals"]] == [2]
     assert cut["updates"] == rcfg.chunk_updates == 2 and cut["updates_planned"] == 4
     assert "max_wall_s" in cut["stopped_early"] and straight["stopped_early"] is None
@@ -231,9 +234,11 @@ def test_shipped_configs_are_found_by_name_from_any_directory(tmp_path, monkeypa
     assert backup[0].safety.mode == "active" and backup[0].safety.backup_tau == 0.45
     assert hour[0].ent_coef == 0.01 and backup[0].ent_coef == 0.0
     assert (dataclasses.replace(backup[0], safety=hour[0].safety, ent_coef=hour[0].ent_coef), backup[1]) == hour
+    from tamarl_jax.envs.config import CONFIG_DIR
+
     for form in ("simple", "train_simple", "train_simple.yaml", "configs/train_simple.yaml"):
         path = resolve_config(form)
-        assert os.path.isabs(path) and path.endswith(os.path.join("tamarl_jax", "configs", "train_simple.yaml"))
+        assert os.path.isabs(path) and path == os.path.join(CONFIG_DIR, "train_simple.yaml")
     mcfg, rcfg = load_config()  # the default: what `tamarl train` trains
     assert (mcfg, rcfg) == load_config(TINY.replace("train_tiny", "train_simple"))
     with pytest.raises(ValueError, match="give a YAML path, or the name of a shipped config: " + ", ".join(names)):
@@ -304,10 +309,12 @@ def test_scripted_baseline_evaluation_matches_a_direct_rollout(simple_reach_stat
     from tamarl_jax.envs import scripted
     from tamarl_jax.train.evaluate import evaluate_scripted
 
-    from tamarl_jax.algos.registry import ALGOS
+    from tamarl_jax.algos import registry
 
     assert cli.BASELINES == scripted.BASELINES
-    assert set(cli.ALGOS) == set(ALGOS)  # the CLI's copy of the algorithm names
+    algo_arg = next(a for a in cli.parser()._subparsers._group_actions[0].choices["train"]._actions
+                    if a.dest == "algo")
+    assert tuple(algo_arg.choices) == registry.names()  # the CLI's choices are the registry's
     for name in scripted.BASELINES:
         env_b, _ = scripted.make_baseline(name, "simple")
         assert env_b.cfg.schedule.rule == ("nearest" if name == "reach" else name)

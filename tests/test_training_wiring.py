@@ -15,8 +15,12 @@ from brax.envs.base import State
 from flax import struct
 
 from tamarl_jax import topology as topo
-from tamarl_jax.algos import mappo as M
 from tamarl_jax.algos import networks as nets
+from tamarl_jax.algos.mappo import ppo_loss
+from tamarl_jax.algos.on_policy import Batch, MAPPOConfig
+from tamarl_jax.algos.registry import config_for, make_train
+from tamarl_jax.algos.rollout import EPISODE_KEYS
+from tamarl_jax.checks import ConfigError
 
 EP_LEN = 5
 STATUS = np.array([0, 1, 2, 1, 0, 2])  # status of the state at step t of an episode
@@ -41,6 +45,7 @@ class StubEnv:
 
     n_arms, action_size, observation_size, global_state_size = 2, 1, 3, 4
     topo_cfg = topo.TopoConfig()
+    control_steps, max_episode_steps = 1, EP_LEN
 
     def __init__(self, truncate: bool, nan_at: int = -1):
         self.truncate = truncate
@@ -48,7 +53,7 @@ class StubEnv:
 
     def _state(self, t, key, reward, done, truncated):
         tf = jnp.asarray(t, jnp.float32)
-        metrics = {k: jnp.zeros(()) for k in M.EPISODE_KEYS + ("episode_entangle_events",)}
+        metrics = {k: jnp.zeros(()) for k in EPISODE_KEYS + ("episode_entangle_events",)}
         info = {"global_state": jnp.stack([tf, tf * tf, 1.0, -tf]), "arm_rewards": reward,
                 "truncated": truncated}
         return State(pipeline_state=_PS(t=t, key=key, topo=_Topo(status=jnp.asarray(STATUS)[t])),
@@ -67,9 +72,9 @@ class StubEnv:
 
 @functools.lru_cache(maxsize=None)  # several tests read the same rollout; its arrays are immutable
 def _rollout(algo, truncate, time_limit="terminal"):
-    cfg = M.MAPPOConfig.for_algo(algo, num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3,
+    cfg = config_for(algo, num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3,
                                  time_limit=time_limit)
-    tr = M.make_train(cfg, env=StubEnv(truncate))
+    tr = make_train(cfg, env=StubEnv(truncate))
     ts = tr.init(jax.random.PRNGKey(0))
     traj, _, es, _, _ = jax.jit(tr.collect)(ts)
     return cfg, tr, ts, traj, es
@@ -118,7 +123,7 @@ def test_clipped_policy_loss_matches_hand_computed_values():
     """Ratios 0.5, 1.05 and 1.5 with advantages +2 and -2 (clip 0.1): the advantages are
     normalised per minibatch to +-1 (mean 0, std 2), and the objective is the mean of
     min(r A, clip(r) A) = 0.5, 1.05, 1.1 (A = +1) and -0.9, -1.05, -1.5 (A = -1)."""
-    cfg = M.MAPPOConfig.for_algo("mappo", hidden=(8,), clip_eps=0.1, vf_coef=0.0, ent_coef=0.0)
+    cfg = config_for("mappo", hidden=(8,), clip_eps=0.1, vf_coef=0.0, ent_coef=0.0)
     actor, critic = nets.Actor(1, hidden=(8,), init_log_std=-0.5), nets.Critic(hidden=(8,))
     obs = jax.random.normal(jax.random.PRNGKey(1), (6, 3))
     gs = jnp.zeros((6, 4))
@@ -128,12 +133,12 @@ def test_clipped_policy_loss_matches_hand_computed_values():
     logp_new = nets.squashed_log_prob(mean, log_std, u)
     ratio = jnp.array([0.5, 1.05, 1.5, 0.5, 1.05, 1.5])
     adv = jnp.array([2.0, 2.0, 2.0, -2.0, -2.0, -2.0])
-    batch = M.Batch(obs=obs, global_state=gs, u=u, log_prob=logp_new - jnp.log(ratio), value_raw=jnp.zeros(6),
+    batch = Batch(obs=obs, global_state=gs, u=u, log_prob=logp_new - jnp.log(ratio), value_raw=jnp.zeros(6),
                     advantage=adv, target=jnp.zeros(6), status=jnp.zeros(6, jnp.int32),
                     next_status=jnp.zeros(6, jnp.int32))
     from tamarl_jax.algos.value_norm import ValueNorm
 
-    _, info = M.ppo_loss(params, cfg, actor, critic, ValueNorm.init(0.999), batch)
+    _, info = ppo_loss(params, cfg, actor, critic, ValueNorm.init(0.999), batch)
     expect = -np.mean([0.5, 1.05, 1.1, -0.9, -1.05, -1.5])
     np.testing.assert_allclose(float(info["pg_loss"]), expect, rtol=1e-5)
     np.testing.assert_allclose(float(info["clip_frac"]), 4 / 6)
@@ -141,7 +146,7 @@ def test_clipped_policy_loss_matches_hand_computed_values():
     np.testing.assert_allclose(float(info["approx_kl"]), np.mean((r - 1) - np.log(r)), rtol=1e-4)
     # the total: pg + vf_coef * value loss - ent_coef * entropy (of the executed action)
     weighted = dataclasses.replace(cfg, vf_coef=0.7, ent_coef=0.05)
-    total, winfo = M.ppo_loss(params, weighted, actor, critic, ValueNorm.init(0.999), batch)
+    total, winfo = ppo_loss(params, weighted, actor, critic, ValueNorm.init(0.999), batch)
     np.testing.assert_allclose(float(winfo["entropy"]), float(jnp.mean(nets.squashed_entropy(mean, log_std, u))), rtol=1e-6)
     np.testing.assert_allclose(float(total), float(winfo["pg_loss"] + 0.7 * winfo["value_loss"] - 0.05 * winfo["entropy"]),
                                rtol=1e-6)
@@ -179,8 +184,8 @@ def test_input_moments_are_those_of_every_input_seen_used_by_the_policy_and_not_
 def test_nonfinite_rewards_are_zeroed_and_counted_per_env_step():
     """Arm 0's reward is NaN on every step into t = 3 (rollout steps 2 and 7 of each of 2 envs):
     the stored reward is 0 there, the other arm's is kept, and the update reports 4 steps."""
-    cfg = M.MAPPOConfig.for_algo("mappo", num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3)
-    tr = M.make_train(cfg, env=StubEnv(truncate=False, nan_at=3))
+    cfg = config_for("mappo", num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3)
+    tr = make_train(cfg, env=StubEnv(truncate=False, nan_at=3))
     ts = tr.init(jax.random.PRNGKey(0))
     traj = jax.jit(tr.collect)(ts)[0]
     reward = np.asarray(traj.reward)
@@ -209,9 +214,9 @@ def test_risk_head_learns_on_the_next_states_status_weighted_by_lambda_topo():
     """Transition.next_status is the status of s_t+1 (the final pre-reset state at an episode's
     end: STATUS[EP_LEN]); the risk head's loss is the cross-entropy of its logits against it,
     added to the PPO loss with weight risk_head_coef."""
-    cfg = M.MAPPOConfig.for_algo("ta_mappo", num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3,
+    cfg = config_for("ta_mappo", num_envs=2, rollout_len=12, minibatch_size=16, hidden=(8,), reset_pool=3,
                                  risk_head_coef=0.02)
-    tr = M.make_train(cfg, env=StubEnv(truncate=False))
+    tr = make_train(cfg, env=StubEnv(truncate=False))
     ts = tr.init(jax.random.PRNGKey(0))
     traj, _, _, _, _ = jax.jit(tr.collect)(ts)
     t_in_episode = np.arange(12) % EP_LEN
@@ -222,19 +227,19 @@ def test_risk_head_learns_on_the_next_states_status_weighted_by_lambda_topo():
     gs = jax.random.normal(jax.random.PRNGKey(5), (6, 4))
     params = {"actor": actor.init(jax.random.PRNGKey(2), obs), "critic": critic.init(jax.random.PRNGKey(3), gs, obs)}
     status = jnp.array([0, 1, 2, 2, 1, 0])
-    batch = M.Batch(obs=obs, global_state=gs, u=jnp.zeros((6, 1)), log_prob=jnp.zeros(6), value_raw=jnp.zeros(6),
+    batch = Batch(obs=obs, global_state=gs, u=jnp.zeros((6, 1)), log_prob=jnp.zeros(6), value_raw=jnp.zeros(6),
                     advantage=jnp.linspace(-1, 1, 6), target=jnp.zeros(6), status=jnp.zeros(6, jnp.int32),
                     next_status=status)
     from tamarl_jax.algos.value_norm import ValueNorm
 
-    total, info = M.ppo_loss(params, cfg, actor, critic, ValueNorm.init(0.999), batch)
+    total, info = ppo_loss(params, cfg, actor, critic, ValueNorm.init(0.999), batch)
     _, logits = critic.apply(params["critic"], gs, obs)
     z = np.asarray(logits, np.float64)
     logp = z - np.log(np.exp(z).sum(-1, keepdims=True))
     ce = -np.mean(logp[np.arange(6), np.asarray(status)])
     np.testing.assert_allclose(float(info["risk_head_loss"]), ce, rtol=1e-5)
     without = dataclasses.replace(cfg, risk_head_coef=1e-12)
-    total0, _ = M.ppo_loss(params, without, actor, critic, ValueNorm.init(0.999), batch)
+    total0, _ = ppo_loss(params, without, actor, critic, ValueNorm.init(0.999), batch)
     np.testing.assert_allclose(float(total - total0), 0.02 * ce, rtol=1e-4)
 
 
@@ -255,10 +260,10 @@ def test_action_repeat_holds_the_action_and_sums_the_discounted_rewards_of_its_c
     eq. 28's g of the step's state; the transition's discount is g(t) g(t + 1); the last one
     stops at the episode's end (reward of its one live step, its discount alone, done), the
     held-over step discarded; env_steps counts control steps."""
-    cfg = M.MAPPOConfig.for_algo("ta_mappo", num_envs=2, rollout_len=6, minibatch_size=12, hidden=(8,), reset_pool=3,
+    cfg = config_for("ta_mappo", num_envs=2, rollout_len=6, minibatch_size=12, hidden=(8,), reset_pool=3,
                                  action_repeat=2)
     assert cfg.env_steps_per_update == 24
-    tr = M.make_train(cfg, env=_ActionStub(truncate=False))
+    tr = make_train(cfg, env=_ActionStub(truncate=False))
     ts = tr.init(jax.random.PRNGKey(0))
     traj = jax.jit(tr.collect)(ts)[0]
     g = np.array([0.99, 0.95, 0.90])[STATUS]  # eq. 28's discount of the state at step t
@@ -278,12 +283,12 @@ def test_action_repeat_holds_the_action_and_sums_the_discounted_rewards_of_its_c
 
 
 def test_action_repeat_is_validated_and_refused_with_the_learned_scheduler():
-    with pytest.raises(M.ConfigError, match=r"mappo.action_repeat must be an integer in \[1, 64\]"):
-        M.MAPPOConfig(action_repeat=0).validate()
+    with pytest.raises(ConfigError, match=r"mappo.action_repeat must be an integer in \[1, 64\]"):
+        MAPPOConfig(action_repeat=0).validate()
     from tamarl_jax.algos.scheduler import SchedulerConfig
 
-    with pytest.raises(M.ConfigError, match="mappo.action_repeat must be 1 with the learned scheduler"):
-        M.MAPPOConfig(action_repeat=4, scheduler=SchedulerConfig(mode="learned")).validate()
+    with pytest.raises(ConfigError, match="mappo.action_repeat must be 1 with the learned scheduler"):
+        MAPPOConfig(action_repeat=4, scheduler=SchedulerConfig(mode="learned")).validate()
 
 
 class _EvalStub:
@@ -313,8 +318,8 @@ class _EvalStub:
 
 @pytest.mark.parametrize("hold, expect", [(1, sum(range(7))), (3, 0 + 0 + 0 + 3 + 3 + 3 + 6)])
 def test_evaluation_holds_the_action_of_a_policy_trained_with_action_repeat(hold, expect):
-    """The evaluation loop asks the policy at every step and, with ``hold`` k, executes its answer
-    at t = 0, k, 2k, ... and holds it in between: a policy answering its state's t earns
+    """The evaluation loop asks the policy at t = 0, k, 2k, ... with ``hold`` k and holds its
+    answer in between (through the training rollout's stepping path): a policy answering its state's t earns
     0 + 1 + ... + 6 over the 7-step episode without holding, and 0 + 0 + 0 + 3 + 3 + 3 + 6 with
     hold 3 (its steps after the episode's end are not counted)."""
     from tamarl_jax.train.evaluate import _episode_fn
@@ -328,11 +333,11 @@ def test_evaluation_holds_the_proposal_and_passes_it_through_the_safety_layer_at
     """With a safety layer (a stub that adds 1 to every action), hold 3 holds the policy's
     proposal and the layer acts on it at every step: executed 1, 1, 1, 4, 4, 4, 7 (22 in all),
     not the layer's output fed back into it (1, 2, 3, ...)."""
-    from tamarl_jax import safety
+    from tamarl_jax.algos import rollout
     from tamarl_jax.safety import SafetyConfig, SafetyInfo
     from tamarl_jax.train.evaluate import _episode_fn
 
-    monkeypatch.setattr(safety, "make_layer", lambda env, cfg: lambda a, ps: (a + 1.0, SafetyInfo.zeros(1)))
+    monkeypatch.setattr(rollout, "make_layer", lambda env, cfg: lambda a, ps: (a + 1.0, SafetyInfo.zeros(1)))
     act = lambda params, s: jnp.full((1, 1), s.pipeline_state.t, jnp.float32)
     episode = _episode_fn(_EvalStub(), act, None, None, safety=SafetyConfig(mode="active"), hold=3)
     final, _ = jax.jit(lambda: episode(None, None, None))()
