@@ -1,4 +1,6 @@
-"""Per-step and per-episode metrics of the environment (SPEC section 7).
+"""Per-step and per-episode metrics of the environment: the entanglement, completion and idle
+measures of the paper's evaluation ("Topology-Driven Anti-Entanglement Control for Soft Robots",
+Section 5.3) and the counts of its constraints C1-C3 (Section 3.3, eqs. 11-15).
 
 Entanglement: a step is entangled when I_entangled = 1 (some pair with |Lk| >= lk_entangled);
 an entanglement event is a step that is entangled while the previous one was not. Idle: an arm

@@ -1,4 +1,6 @@
-"""Per-arm observations and the global state for centralised critics (SPEC section 4).
+"""Per-arm observations and the global state for centralised critics, built from the state coding
+of the paper ("Topology-Driven Anti-Entanglement Control for Soft Robots", Section 3.2,
+Definitions 1-4, eqs. 1-9: arm shape, workspace, topology, schedule).
 
 Lengths are divided by the nominal arm length L and speeds by v_max, so every entry is O(1).
 Per arm j, the local observation is, in order:

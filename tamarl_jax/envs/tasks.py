@@ -1,6 +1,6 @@
 """Maintenance tasks, their precedence chains and the arm allocation (Definition 4, C4, C5).
 
-Notation (paper Definition 4, eqs. 8-10 and 16-18; SPEC section 4):
+Notation (paper Definition 4, Section 3.2, eqs. 8-9; Section 3.3, eqs. 10 and 16-18):
 
 - Time is counted in schedule time steps; every duration, latency and counter here uses that unit.
   Step ``t`` covers the interval [t, t + 1).

@@ -1,8 +1,8 @@
 """Projections of a proposed action onto a safe set: box limits and linearised risk constraints.
 
-Notation (SPEC section 5, Dalal et al. 2018): a0 the proposed joint action (n,), lo <= a <= hi
-its box, c_i(a) ~ c_i(a0) + g_i . (a - a0) the linearisation of constraint i around a0, tau_i its
-bound. The safe action is the Euclidean projection
+Notation (Dalal et al. 2018, "Safe Exploration in Continuous Action Spaces"): a0 the proposed
+joint action (n,), lo <= a <= hi its box, c_i(a) ~ c_i(a0) + g_i . (a - a0) the linearisation of
+constraint i around a0, tau_i its bound. The safe action is the Euclidean projection
 
     a* = argmin ||a - a0||^2  s.t.  lo <= a <= hi,  c_i(a0) + g_i . (a - a0) <= tau_i.
 
