@@ -33,9 +33,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bench.common import hardware, write_json  # noqa: E402
 from tamarl_jax.envs.arms_env import eval_layouts  # noqa: E402
-from tamarl_jax.train.evaluate import _episode_fn, _hold, _policy  # noqa: E402
+from tamarl_jax.train.evaluate import _episode_fn, _policy  # noqa: E402
 from tamarl_jax.train import sharding as shd  # noqa: E402
-from tamarl_jax.train.runner import host, restore_run  # noqa: E402
+from tamarl_jax.train.programs import host  # noqa: E402
+from tamarl_jax.train.runner import restore_run  # noqa: E402
 
 WORKING_SHARE = 0.1  # share of the last steps with the tip held within tolerance that counts as being worked
 NEAR_TOLERANCES = 2.0  # a tip within this many tolerances of its target at the end is "near"
@@ -52,7 +53,7 @@ def record(directory: str, n_episodes: int, seed_index: int):
     trainer, env = b.trainer, b.trainer.env
     layouts = eval_layouts(env, n_episodes, rcfg.eval_seed)
     ep_keys = jax.random.split(jax.random.PRNGKey(rcfg.eval_seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, None, None, _hold(trainer))
+    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, None, None, trainer.hold)
 
     def one(layout, key):
         metrics, ps = episode((params, jnp.bool_(False)), layout, key)
