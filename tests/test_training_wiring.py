@@ -307,7 +307,7 @@ class _EvalStub:
                                                           "topo_local")}, r_local=r)
         return State(pipeline_state=_PS(t=t, key=jax.random.PRNGKey(0), topo=_Topo(status=jnp.zeros((), jnp.int32))),
                      obs=jnp.zeros((1, 1)), reward=jnp.zeros(()), done=(t >= 7).astype(jnp.float32), metrics=metrics,
-                     info={})
+                     info={"arm_rewards": jnp.zeros((1,))})
 
     def reset_to(self, layout, key):
         return self._state(jnp.zeros((), jnp.int32), jnp.zeros(()))
@@ -376,9 +376,8 @@ def test_batched_evaluation_equals_its_episodes_one_by_one(monkeypatch):
     monkeypatch.setattr(ev, "eval_layouts", lambda env, n_episodes, seed: layouts[:n_episodes])
     act = lambda params, obs, key, deterministic: jnp.where(deterministic, params * obs,
                                                             jax.random.normal(key, obs.shape))
-    trainer = SimpleNamespace(env=_LayoutStub(), config=SimpleNamespace(safety=SafetyConfig(eval_monitor=False),
-                                                                      action_repeat=2),
-                              act=act, schedule=None)
+    trainer = SimpleNamespace(env=_LayoutStub(), config=SimpleNamespace(safety=SafetyConfig(eval_monitor=False)),
+                              act=act, schedule=None, hold=2)
     params_b = jnp.array([1.0, -3.0])
     det, sto, traj = ev.make_evaluator(trainer, n, 7)(params_b)
     episode = ev._episode_fn(trainer.env, ev._policy(trainer), None, None, hold=2)
