@@ -153,10 +153,10 @@ def held_step(step, s, act, repeat: int, execute, discount, freeze: bool = True)
         g = discount(cur)
         new = step(cur, a)
         new = new.replace(info={**cur.info, **new.info})  # an env may drop the wrappers' keys
+        reward = reward + jnp.where(live[..., None], disc[..., None] * api.arm_rewards(new), 0.0)
         if freeze:
             keep = lambda x, old: jnp.where(jnp.reshape(live, live.shape + (1,) * (x.ndim - live.ndim)), x, old)
             new = jax.tree.map(keep, new, cur)
-        reward = reward + jnp.where(live[..., None], disc[..., None] * api.arm_rewards(new), 0.0)
         return (new, reward, jnp.where(live, disc * g, disc)), (info, live, new)
 
     init = (s, jnp.zeros(act.shape[:-1], jnp.float32), jnp.ones(act.shape[:-2], jnp.float32))
