@@ -174,7 +174,8 @@ class PeriodicEvaluation(Callback):
 
 class Checkpoints(Callback):
     """An orbax checkpoint after every chunk: the state, and as metadata the config, the update,
-    the history, the evaluations and the wall time (what ``--resume`` needs)."""
+    the history, the evaluations and the wall time (what ``--resume`` needs); the manager is
+    closed at the end."""
 
     def __init__(self, mgr):
         self.mgr = mgr
@@ -183,6 +184,9 @@ class Checkpoints(Callback):
         ckpt.save(self.mgr, run.done_updates, run.state,
                   {"config": to_dict(run.mcfg, run.rcfg), "update": run.done_updates, "history": run.history,
                    "evals": run.evals, "wall_s": run.chunk_wall})
+
+    def on_end(self, run, results):
+        self.mgr.close()
 
 
 class Tables(Callback):

@@ -17,6 +17,7 @@ import orbax.checkpoint as ocp
 
 
 def manager(directory: str, keep: int = 2) -> ocp.CheckpointManager:
+    """The checkpoint manager of ``directory`` (close it when done, or use it with ``with``)."""
     opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, enable_async_checkpointing=False)
     return ocp.CheckpointManager(os.path.abspath(directory), options=opts, item_names=("state", "meta"))
 
@@ -30,23 +31,25 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
 def latest_step(directory: str) -> int | None:
     if not os.path.isdir(directory):
         return None
-    return manager(directory).latest_step()
+    with manager(directory) as mgr:
+        return mgr.latest_step()
 
 
 def all_steps(directory: str) -> list[int]:
     """The steps of the checkpoints in ``directory``, ascending ([] when there is none)."""
     if not os.path.isdir(directory):
         return []
-    return sorted(manager(directory).all_steps())
+    with manager(directory) as mgr:
+        return sorted(mgr.all_steps())
 
 
 def restore_meta(directory: str, step: int | None = None) -> dict:
     """The JSON metadata of checkpoint ``step`` (default: the latest)."""
-    mgr = manager(directory)
-    step = mgr.latest_step() if step is None else step
-    if step is None:
-        raise FileNotFoundError(f"no checkpoint in {directory}")
-    return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+    with manager(directory) as mgr:
+        step = mgr.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {directory}")
+        return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
 
 
 def restore(directory: str, like: Any, step: int | None = None, shardings: Any = None) -> tuple[Any, dict, int]:
@@ -57,15 +60,15 @@ def restore(directory: str, like: Any, step: int | None = None, shardings: Any =
     (default: placed as a freshly initialised state is, uncommitted on the default device, so
     that a program compiled for the fresh state runs the restored one without compiling again;
     an array placed on an explicit device would count as committed, and jit compiles anew for it)."""
-    mgr = manager(directory)
-    step = mgr.latest_step() if step is None else step
-    if step is None:
-        raise FileNotFoundError(f"no checkpoint in {directory}")
     if shardings is None:  # read into host arrays, then placed uncommitted
         target = jax.tree.map(lambda x: np.empty(x.shape, x.dtype), like)
     else:
         target = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), like, shardings)
-    out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target),
-                                                     meta=ocp.args.JsonRestore()))
+    with manager(directory) as mgr:
+        step = mgr.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {directory}")
+        out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target),
+                                                         meta=ocp.args.JsonRestore()))
     state = out["state"] if shardings is not None else jax.device_put(out["state"])
     return state, out["meta"], step
