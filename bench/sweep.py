@@ -55,11 +55,13 @@ def parse_variant(text: str, config: str):
     """(name, algorithm config, RunConfig) of one ``field=value,...`` variant ("base": unchanged):
     ``config`` with the parts applied as the CLI's dotted overrides (``train.config``), a bare
     field name standing for the algorithm's own section (``lr=1e-3`` is ``mappo.lr=1e-3`` for
-    the on-policy algorithms), ``algo=<name>`` switching the algorithm first."""
+    the on-policy algorithms), ``algo=<name>`` switching the algorithm first, ``scenario=<name>``
+    the scenario."""
     parts = [p.strip() for p in split_top(text) if p.strip() and p.strip() != "base"]
     algo = next((p.split("=", 1)[1].strip() for p in parts if p.startswith("algo=")), None)
     section = registry.config_section(algo or load_config(config)[0].algo)
-    dotted = [p if p.startswith("algo=") or "." in p.split("=", 1)[0] else f"{section}.{p}" for p in parts]
+    top = lambda p: p.split("=", 1)[0].strip() in ("algo", "scenario") or "." in p.split("=", 1)[0]
+    dotted = [p if top(p) else f"{section}.{p}" for p in parts]
     try:
         mcfg, rcfg = load_config(config, overrides=dotted)
     except ValueError as e:

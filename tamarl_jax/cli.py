@@ -50,15 +50,16 @@ def _positive(name):
 
 
 def parser() -> argparse.ArgumentParser:
-    from tamarl_jax.algos import registry
-
     p = argparse.ArgumentParser(prog="tamarl", description="Train and evaluate multi-agent policies of soft arms.")
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train several seeds under vmap, checkpointing between chunks")
     t.add_argument("--config", default="simple",
                    help="training YAML path, or the name of a shipped config in configs/: simple (default), "
                         "simple_hour, simple_hour_backup, simple_full, simple_gpu, medium_gpu, complex_gpu, tiny")
-    t.add_argument("--algo", choices=registry.names(), help="override the config's algo")
+    t.add_argument("--algo", metavar="NAME",
+                   help="override the config's algo: a name of the algorithm table (tamarl_jax/algos/registry.py: "
+                        "mappo, ta_mappo, happo, hatrpo and the off-policy families with their ta_ variants); an "
+                        "unknown name is refused with the list")
     t.add_argument("overrides", nargs="*", metavar="SECTION.FIELD=VALUE",
                    help="dotted overrides of the config, validated like the YAML, e.g. mappo.ent_coef=0.02 "
                         "run.seeds=5 env.schedule.time_window=40")

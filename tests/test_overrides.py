@@ -19,7 +19,8 @@ def test_values_parse_as_yaml_with_exponent_floats_as_numbers():
     assert parse_override("run.gif=false") == (["run", "gif"], False)
     assert parse_override("env.schedule.time_window=40") == (["env", "schedule", "time_window"], 40)
     assert parse_override("algo=mappo") == (["algo"], "mappo")
-    assert parse_override("scheduler.mode=learned") == (["scheduler", "mode"], "learned")  # 'e' but not a number
+    assert parse_override("scheduler.mode=learned") == (["scheduler", "mode"], "learned")  # not a number
+    assert parse_override("mappo.lr=inf")[1] == float("inf")  # a number, which the field's check refuses
 
 
 def test_overrides_set_the_fields_of_every_section():
@@ -45,6 +46,8 @@ def test_overrides_set_the_fields_of_every_section():
     ("mappo.lr=-1", r"mappo\.lr must be > 0, got -1"),
     ("mappo.lr=x", r"mappo\.lr must be > 0, got 'x'"),
     ("run.seeds=0", r"run\.seeds must be an integer >= 1, got 0"),
+    ("mappo.lr=inf", r"mappo\.lr must be > 0, got inf"),
+    ("mappo.gamma=nan", r"mappo\.gamma must be in \(0, 1\], got nan"),
     ("mappo.lr", r"must be key=value"),
     ("mappo=1", r"name a field of mappo"),
     ("mappo.lr.x=1", r"mappo\.lr has no fields"),

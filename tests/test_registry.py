@@ -72,7 +72,7 @@ def test_the_table_names_every_algorithm_once_with_its_section_and_switches():
         registry.make_train(dataclasses.replace(registry.config_for("maddpg"), algo="mappo"))
 
 
-def test_the_device_rule_and_the_cli_choices_come_from_the_table(a2c):
+def test_the_device_rule_and_the_cli_choices_come_from_the_table(a2c, tmp_path):
     mappo, happo = registry.config_for("mappo", num_envs=4), registry.config_for("happo", num_envs=4)
     auto = RunConfig(devices="auto")
     assert runner._devices(happo, auto) == 1  # not multi-device: one device under "auto"
@@ -82,6 +82,32 @@ def test_the_device_rule_and_the_cli_choices_come_from_the_table(a2c):
     assert args.algo == "a2c" and args.overrides == ["mappo.lr=1e-3", "run.gif=false"]
     with pytest.raises(SystemExit):
         cli._parse(["eval", "--policy", "reach", "mappo.lr=1"])  # overrides belong to train
+    # an unknown algorithm: one line listing the table's names, the registered one among them
+    assert cli.main(["train", "--config", TINY, "--algo", "a2cc", "--out", str(tmp_path / "x")]) == 2
+    with pytest.raises(ConfigError, match=r"got 'a2cc' \(did you mean 'a2c'\?\)"):
+        load_config(TINY, algo="a2cc")
+
+
+def test_a_row_with_a_section_of_its_own_gets_that_section(monkeypatch):
+    """An algorithm with its own config class and YAML section: the loader takes the section and
+    checks its fields."""
+    @dataclasses.dataclass(frozen=True)
+    class TinyConfig(registry.CommonConfig):
+        SECTION = "tinyalgo"
+        width: int = 3
+
+        def validate(self):
+            self.check_common().need(self.width >= 1, "width", ">= 1")
+            return self
+
+    row = registry.Algorithm("tiny_algo", TinyConfig, lambda cfg, env=None: None)
+    monkeypatch.setitem(registry.TABLE, row.name, row)
+    mcfg, _ = load_config(TINY, algo="tiny_algo", overrides=["tinyalgo.width=5"])
+    assert isinstance(mcfg, TinyConfig) and mcfg.width == 5
+    with pytest.raises(ConfigError, match=r"unknown field tinyalgo.widht \(did you mean 'width'\?\)"):
+        load_config(TINY, algo="tiny_algo", overrides=["tinyalgo.widht=5"])
+    with pytest.raises(ConfigError, match=r"tinyalgo.width must be >= 1, got 0"):
+        load_config(TINY, algo="tiny_algo", overrides=["tinyalgo.width=0"])
 
 
 def test_a_registered_algorithm_trains_through_tamarl_train(a2c, tmp_path):

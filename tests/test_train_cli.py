@@ -260,9 +260,8 @@ def test_cli_rejects_bad_config_and_arguments(tmp_path, capsys):
         assert message in capsys.readouterr().err
     assert main(["train", "--config", str(tmp_path / "missing.yaml")]) == 2
     assert "config file not found" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["train", "--config", TINY, "--algo", "qmix"])
-    assert "invalid choice: 'qmix'" in capsys.readouterr().err
+    assert main(["train", "--config", TINY, "--algo", "qmix", "--out", str(tmp_path / "o")]) == 2
+    assert "algo must be one of ['mappo', 'ta_mappo'," in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["train", "--config", TINY, "--seeds", "0"])
     assert "--seeds must be a positive integer" in capsys.readouterr().err
@@ -312,9 +311,9 @@ def test_scripted_baseline_evaluation_matches_a_direct_rollout(simple_reach_stat
     from tamarl_jax.algos import registry
 
     assert cli.BASELINES == scripted.BASELINES
-    algo_arg = next(a for a in cli.parser()._subparsers._group_actions[0].choices["train"]._actions
-                    if a.dest == "algo")
-    assert tuple(algo_arg.choices) == registry.names()  # the CLI's choices are the registry's
+    # --algo is checked against the registry when the config loads (parsing imports no JAX)
+    with pytest.raises(ValueError, match=r"algo must be one of \[" + ", ".join(repr(n) for n in registry.names())):
+        load_config("tiny", algo="qmix")
     for name in scripted.BASELINES:
         env_b, _ = scripted.make_baseline(name, "simple")
         assert env_b.cfg.schedule.rule == ("nearest" if name == "reach" else name)

@@ -1,7 +1,7 @@
 """The environment side of every training program: the batch of auto-resetting environments
 (optionally reset from a pool of fresh episodes drawn per rollout), the safety layer between the
 policy and ``env.step``, and the per-step episode sums and their per-update reduction into
-metrics. MAPPO / HAPPO / HATRPO (``algos.mappo``) and the off-policy algorithms
+metrics. MAPPO / HAPPO / HATRPO (``algos.on_policy``) and the off-policy algorithms
 (``algos.off_policy``) collect through it; each adds only what its learner stores.
 """
 

@@ -76,7 +76,10 @@ class RunConfig:
         return self
 
 
-TOP_KEYS = ("algo", "scenario", "env") + registry.sections() + ("safety", "scheduler", "run")
+def top_keys() -> tuple[str, ...]:
+    """The top-level fields of a training config (the algorithm sections are the registry's, so
+    an algorithm registered with a section of its own gets it)."""
+    return ("algo", "scenario", "env") + registry.sections() + ("safety", "scheduler", "run")
 # an algorithm config's fields that a config file sets at the top level or in their own section
 SET_ELSEWHERE = {"algo", "scenario", "env_overrides", "safety", "scheduler"}
 SECTION_CLASSES = {"safety": SafetyConfig, "scheduler": SchedulerConfig, "run": RunConfig}
@@ -117,8 +120,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as e:
         raise ConfigError(f"override {text!r}: the value is not valid YAML ({str(e).splitlines()[0]})") from None
-    if isinstance(value, str) and any(c in value for c in "eE"):
-        try:  # YAML 1.1 reads 1e-3 (no dot) as a string; a number was meant
+    if isinstance(value, str):
+        try:  # YAML 1.1 reads 1e-3 (no dot) as a string; a number was meant (nan / inf are refused by the checks)
             value = float(value)
         except ValueError:
             pass
@@ -134,8 +137,8 @@ def apply_overrides(data: dict, overrides) -> dict:
     for text in overrides:
         path, value = parse_override(text)
         top = path[0]
-        if top not in TOP_KEYS:
-            raise unknown_field("", top, TOP_KEYS)
+        if top not in top_keys():
+            raise unknown_field("", top, top_keys())
         if top in ("algo", "scenario"):
             if len(path) > 1:
                 raise ConfigError(f"override {text!r}: {top} has no fields (write {top}=...)")
@@ -169,8 +172,8 @@ def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, upd
         raise ConfigError(f"config top level must be a mapping, got {type(data).__name__}")
     data = apply_overrides(data, overrides)
     for k in data:
-        if k not in TOP_KEYS:
-            raise unknown_field("", k, TOP_KEYS)
+        if k not in top_keys():
+            raise unknown_field("", k, top_keys())
     algo = algo or data.get("algo", "ta_mappo")
     if algo not in registry.TABLE:
         raise ConfigError(f"algo must be one of {list(registry.TABLE)}, got {algo!r}{suggest(algo, registry.TABLE)}")
