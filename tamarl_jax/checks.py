@@ -1,5 +1,7 @@
 """The configuration error of the whole package and the kit that every config section validates
-with (environment, algorithms, scheduler, safety layer, run).
+with (environment, algorithms, scheduler, safety layer, run). The rod model's own parameters
+(``physics.RodParams``) check their ranges themselves; the environment config reports their
+errors as this ``ConfigError``.
 
 A bad value raises ``ConfigError`` with one line naming the field (``section.field``), the
 allowed range and the value given; an unknown field names its section and the nearest valid
@@ -47,6 +49,23 @@ class Checker:
         """Each of ``fields`` is a bool."""
         for f in fields:
             self.need(isinstance(getattr(self.obj, f), bool), f, "true or false")
+
+
+def fail_at(path: str, allowed: str, value: Any) -> None:
+    """Raise the error of a nested field ``path`` (the environment config's dotted paths)."""
+    raise ConfigError(f"config field '{path}' must be {allowed}, got {value!r}")
+
+
+def number_at(path: str, v: Any, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False,
+              integer: bool = False):
+    """``v`` as a float (an int with ``integer``) after checking it lies in [lo, hi] ((lo, hi]
+    with ``lo_open``) and is finite; ``fail_at`` otherwise."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and int(v) != v):
+        fail_at(path, "an integer" if integer else "a number", v)
+    ok = (v > lo if lo_open else v >= lo) and v <= hi and math.isfinite(v)
+    if not ok:
+        fail_at(path, f"in {'(' if lo_open else '['}{lo}, {hi}]", v)
+    return int(v) if integer else float(v)
 
 
 def suggest(name: str, allowed: Iterable[str]) -> str:

@@ -12,11 +12,12 @@ import importlib.resources
 import math
 import os
 import pathlib
-from typing import Any
 
 import yaml
 
 from tamarl_jax.checks import ConfigError, suggest
+from tamarl_jax.checks import fail_at as _fail
+from tamarl_jax.checks import number_at as _num
 
 
 def _config_dir() -> str:
@@ -36,19 +37,6 @@ CONFIG_DIR = _config_dir()
 
 
 SCHEDULER_RULES = ("nearest", "no_cross", "shape_check", "external")
-
-
-def _fail(path: str, allowed: str, value: Any) -> None:
-    raise ConfigError(f"config field '{path}' must be {allowed}, got {value!r}")
-
-
-def _num(path, v, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and int(v) != v):
-        _fail(path, "an integer" if integer else "a number", v)
-    ok = (v > lo if lo_open else v >= lo) and v <= hi and math.isfinite(v)
-    if not ok:
-        _fail(path, f"in {'(' if lo_open else '['}{lo}, {hi}]", v)
-    return int(v) if integer else float(v)
 
 
 @dataclasses.dataclass(frozen=True)
