@@ -89,14 +89,16 @@ class EnvBatch:
 
         Returns (state after the reset, the pre-reset (global states, observations, topology
         statuses), the new pool index, reward (E, N), discount (E,), the safety infos stacked
-        over the ``repeat`` steps or None, and live (repeat, E)); see ``held_step``."""
+        over the ``repeat`` steps or None, live (repeat, E), and the topology status after each
+        control step (repeat, E)); see ``held_step``."""
         em = api.episode_metrics(s)
-        nxt, reward, disc, info, live, _ = held_step(self.venv.step, s, act, repeat, execute, discount)
+        nxt, reward, disc, info, live, trace = held_step(self.venv.step, s, act, repeat, execute, discount)
         final = (api.global_state(nxt), nxt.obs, api.status(nxt))
+        statuses = api.status(trace)
         if pool is None:
-            return self.auto.reset_done(nxt, em), final, pool_index, reward, disc, info, live
+            return self.auto.reset_done(nxt, em), final, pool_index, reward, disc, info, live, statuses
         s2, pool_index = self.auto.reset_done(nxt, em, pool=pool, pool_index=pool_index)
-        return s2, final, pool_index, reward, disc, info, live
+        return s2, final, pool_index, reward, disc, info, live, statuses
 
 
 def make_executor(env, safety: SafetyConfig, action_filter=None, batched: bool = False):
@@ -116,6 +118,22 @@ def make_executor(env, safety: SafetyConfig, action_filter=None, batched: bool =
         return act, None
 
     return execute
+
+
+def recording(execute):
+    """``execute`` that also returns its executed action: (action, (safety info or None,
+    action)), so that ``held_step`` stacks the executed actions of its control steps."""
+    def ex(act, s):
+        out, info = execute(act, s)
+        return out, (info, out)
+
+    return ex
+
+
+def live_mean(x: jax.Array, live: jax.Array) -> jax.Array:
+    """Mean over the live control steps of values stacked (repeat, E, ...), live (repeat, E)."""
+    w = jnp.reshape(live, live.shape + (1,) * (x.ndim - live.ndim)).astype(x.dtype)
+    return jnp.sum(w * x, axis=0) / jnp.maximum(jnp.sum(w, axis=0), 1.0)
 
 
 def held_step(step, s, act, repeat: int, execute, discount, freeze: bool = True):
