@@ -1,0 +1,137 @@
+"""The demonstration warm start (``algos.pretrain``) and the intervention regulariser, on
+constructed data with known answers: the demonstrator's returns by hand, behaviour cloning
+lowering the action error on a fixed batch (more epochs, lower error), the critic regressing
+constructed returns, the DAPG term's weight and value, the regulariser's value by hand, and every
+new config field's validation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tamarl_jax.algos import networks as nets
+from tamarl_jax.algos import pretrain as PT
+from tamarl_jax.algos.losses import intervention_regulariser
+from tamarl_jax.algos.value_norm import ValueNorm
+from tamarl_jax.checks import ConfigError
+
+
+def test_returns_by_hand():
+    """G_t = r_t + gamma_t (1 - done_t) G_t+1 from G_T = 0; valid up to the last episode end."""
+    reward = jnp.asarray([[1.0], [2.0], [4.0], [8.0]])[:, :, None]  # (T 4, E 1, N 1)
+    done = jnp.asarray([[0.0], [1.0], [0.0], [0.0]])
+    gamma = jnp.full((4, 1), 0.5)
+    ret, valid = PT.returns(reward, done, gamma)
+    np.testing.assert_allclose(ret[:, 0, 0], [1 + 0.5 * 2, 2, 4 + 0.5 * 8, 8])
+    np.testing.assert_array_equal(valid[:, 0], [1, 1, 0, 0])
+
+
+def _demos(b=512, n=2, o=6, a=3, seed=0):
+    """Demonstrations whose action is a smooth known function of the observation."""
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(seed), 3)
+    obs = jax.random.normal(k1, (b, n, o))
+    w = jax.random.normal(k2, (o, a)) * 0.5
+    gs = jax.random.normal(k3, (b, 4))
+    ret = jnp.broadcast_to(jnp.sin(gs[:, :1]) * 2.0, (b, n))
+    return PT.Demos(obs=obs, global_state=gs, action=jnp.tanh(obs @ w), ret=ret, valid=jnp.ones((b,)),
+                    weight=jnp.ones((b,)))
+
+
+def _actor(o=6, a=3):
+    actor = nets.Actor(a, hidden=(64, 64), init_log_std=-1.0)
+    return actor, actor.init(jax.random.PRNGKey(1), jnp.zeros((1, o)))
+
+
+def test_cloning_lowers_the_action_error():
+    """Cloning on a fixed batch lowers the squared action error to the demonstrator (the reported
+    errors are those of the parameters before and after); 20 epochs lower it further than 2
+    (the knob's direction); the log std keeps its initial value."""
+    demos = _demos()
+    actor, p = _actor()
+    after = {}
+    for epochs in (2, 20):
+        cfg = PT.PretrainConfig(demonstrator="reach", envs=8, decisions=64, epochs=epochs, minibatch_size=64, lr=3e-3)
+        params, info = PT.clone(actor.apply, None, {"actor": p}, ValueNorm.init(), demos, cfg, 1.0,
+                                jax.random.PRNGKey(2))
+        before = float(info["pretrain_bc_error_start"])
+        after[epochs] = float(info["pretrain_bc_error"])
+        assert before == pytest.approx(float(PT.bc_error(actor.apply, p, demos.obs, demos.action)), rel=1e-5)
+        assert after[epochs] == pytest.approx(float(PT.bc_error(actor.apply, params["actor"], demos.obs, demos.action)),
+                                              rel=1e-4)
+        np.testing.assert_array_equal(params["actor"]["params"]["log_std"], p["params"]["log_std"])
+    assert after[2] < 0.5 * before and after[20] < 0.1 * after[2], (before, after)
+
+
+def test_cloning_fits_the_critic_to_the_returns():
+    """With a critic, its normalised values regress the demonstrator's returns (a known function
+    of the global state) over the valid transitions."""
+    demos = _demos()
+    actor, p = _actor()
+    critic = nets.Critic(hidden=(64, 64))
+    pc = critic.init(jax.random.PRNGKey(3), demos.global_state[:1], demos.obs[:1, 0])
+    vn = ValueNorm.init().update(demos.ret)
+    values = lambda prm, gs, obs: critic.apply(prm["critic"], jnp.broadcast_to(gs[:, None], obs.shape[:2] + gs.shape[1:]),
+                                               obs)
+    cfg = PT.PretrainConfig(demonstrator="reach", envs=8, decisions=64, epochs=30, minibatch_size=64, lr=3e-3)
+    _, info = jax.jit(lambda a, c: PT.clone(actor.apply, values, {"actor": a, "critic": c}, vn, demos, cfg, 1.0,
+                                            jax.random.PRNGKey(4)))(p, pc)
+    assert float(info["pretrain_value_loss"]) < 0.05 * float(info["pretrain_value_loss_start"]) + 0.01
+
+
+def test_dapg_term_by_hand():
+    """The DAPG term is aux_coef * aux_decay ** update times the cloning error on the drawn part
+    of the recording (the RL minibatch is not read)."""
+    from tamarl_jax.algos.on_policy import _dapg
+
+    demos = _demos(b=64)
+    actor, p = _actor()
+    cfg = PT.PretrainConfig(demonstrator="reach", envs=8, decisions=8, minibatch_size=8, aux_coef=2.0, aux_decay=0.5,
+                            aux_batch=64)
+    loss, weight = _dapg(cfg, actor.apply, {"actor": p}, demos, jnp.int32(3), jax.random.PRNGKey(0), None)
+    assert float(weight) == pytest.approx(2.0 * 0.5 ** 3)
+    expect = 2.0 * 0.5 ** 3 * float(PT.bc_error(actor.apply, p, demos.obs, demos.action))
+    assert float(loss({"actor": p}, None)) == pytest.approx(expect, rel=1e-5)
+
+
+def test_intervention_regulariser_by_hand():
+    """mean_b m_b ||tanh(mu_b) - a_exec_b||^2: with tanh(mu) = (0, 0.5), (0.5, 0) and executed
+    (1, 0.5), (0.5, 0), moved shares 0.5 and 1: (0.5 * 1 + 1 * 0) / 2 = 0.25."""
+    mean = jnp.arctanh(jnp.asarray([[0.0, 0.5], [0.5, 0.0]]))
+    a_exec = jnp.asarray([[1.0, 0.5], [0.5, 0.0]])
+    moved = jnp.asarray([0.5, 1.0])
+    assert float(intervention_regulariser(mean, a_exec, moved)) == pytest.approx(0.25, rel=1e-6)
+    assert float(intervention_regulariser(mean, a_exec, jnp.zeros(2))) == 0.0
+
+
+@pytest.mark.parametrize("field,value", [("demonstrator", "expert"), ("backup_tau", 0.0), ("envs", 0),
+                                         ("decisions", 1.5), ("rounds", 0), ("rounds", 11), ("epochs", 0), ("minibatch_size", 7), ("lr", 0.0),
+                                         ("critic", 1), ("aux_coef", -1.0), ("aux_decay", 0.0),
+                                         ("aux_batch", 10**6)])
+def test_pretrain_fields_are_validated(field, value):
+    with pytest.raises(ConfigError, match=rf"pretrain\.{field} must be"):
+        PT.PretrainConfig(**{field: value})
+
+
+@pytest.mark.parametrize("fields,name", [({"learn_from": "both"}, "learn_from"),
+                                         ({"learn_from": "executed"}, "learn_from"),
+                                         ({"intervention_coef": 0.1}, "intervention_coef"),
+                                         ({"intervention_coef": -1.0}, "intervention_coef")])
+def test_safety_learning_fields_are_validated(fields, name):
+    """learn_from and intervention_coef take their ranges, and need an active layer."""
+    from tamarl_jax.algos.on_policy import MAPPOConfig
+
+    with pytest.raises(ConfigError, match=rf"mappo\.{name} must be"):
+        MAPPOConfig(**fields).validate()
+
+
+def test_sections_belong_to_the_on_policy_family():
+    """pretrain: and cost: load into the on-policy config and are refused for an off-policy
+    algorithm (not silently ignored); an unknown field names its section."""
+    from tamarl_jax.train.config import from_dict
+
+    mcfg, _ = from_dict({"algo": "ta_mappo", "pretrain": {"demonstrator": "reach"}, "cost": {"kind": "warning"}})
+    assert mcfg.pretrain.demonstrator == "reach" and mcfg.cost.kind == "warning"
+    with pytest.raises(ConfigError, match="pretrain: is not a setting of algo 'maddpg'"):
+        from_dict({"algo": "maddpg", "pretrain": {"demonstrator": "reach"}})
+    with pytest.raises(ConfigError, match="cost.*budgt.*did you mean.*budget"):
+        from_dict({"algo": "ta_mappo", "cost": {"budgt": 1.0}})
