@@ -70,6 +70,14 @@ def value_loss(params: dict, cfg, critic: nets.Critic, vn, mb) -> tuple[jax.Arra
     return total, {"value_loss": v_loss, "risk_head_loss": risk}
 
 
+def intervention_regulariser(mean: jax.Array, a_exec: jax.Array, moved: jax.Array) -> jax.Array:
+    """The intervention regulariser (paper Section 4.4.1), mean over agent-transitions of
+    m ||tanh(mu) - a_exec||^2: the squared distance of the policy's mean action to the action
+    the safety layer executed, weighted by m, the share of the transition's control steps the
+    layer moved it (0 where it let the proposal through). mean, a_exec (B, A); moved (B,)."""
+    return jnp.mean(moved * jnp.sum(jnp.square(jnp.tanh(mean) - a_exec), axis=-1))
+
+
 def policy_terms(actor: nets.Actor, actor_params, obs, u, log_prob_old, adv, clip_eps: float, factor=1.0):
     """(clipped surrogate, mean entropy of the squashed policy at the stored actions, info) of
     the actor ``actor_params`` on stored pre-squash actions ``u``; info: pg_loss, entropy,

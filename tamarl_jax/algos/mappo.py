@@ -6,7 +6,8 @@ family's (``algos.on_policy``).
 
 Loss per minibatch: the clipped surrogate + the clipped value loss (normalised units, plus the
 risk head's cross-entropy where the critic has one) - ent_coef times the entropy of the executed,
-squashed action (+ the auxiliary hook's loss).
+squashed action + intervention_coef times the intervention regulariser (+ the auxiliary hook's
+loss, which carries the warm start's DAPG term).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import jax.numpy as jnp
 import optax
 
 from tamarl_jax.algos import networks as nets
-from tamarl_jax.algos.losses import minibatch_epochs, policy_terms, value_loss
+from tamarl_jax.algos.losses import intervention_regulariser, minibatch_epochs, policy_terms, value_loss
 from tamarl_jax.algos.on_policy import ActorUpdate, Batch, MAPPOConfig, trainable
 from tamarl_jax.algos.value_norm import ValueNorm
 
@@ -27,10 +28,16 @@ def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Cri
     pg, ent, info = policy_terms(actor, params["actor"], mb.obs, mb.u, mb.log_prob, mb.advantage, cfg.clip_eps)
     v_total, v_info = value_loss(params, cfg, critic, vn, mb)
     total = pg + v_total - cfg.ent_coef * ent
+    reg = jnp.zeros(())
+    if cfg.intervention_coef > 0:
+        reg = intervention_regulariser(actor.apply(params["actor"], mb.obs)[0], mb.a_exec, mb.moved)
+        total = total + cfg.intervention_coef * reg
     aux = jnp.zeros(())
     if aux_loss is not None:
         aux = aux_loss(params, mb)
         total = total + aux
+    if cfg.intervention_coef > 0:
+        info = {**info, "intervention_loss": reg}
     return total, {**info, **v_info, "aux_loss": aux}
 
 
@@ -47,4 +54,4 @@ def ppo_update(cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, tx: opt
 
 # the shared actor: one parameter set applied to every arm's observation
 PPO = ActorUpdate(policy=lambda actor: actor.apply, init_params=lambda actor, key, obs, n_arms: actor.init(key, obs),
-                  init_opt=lambda tx, params: tx.init(params), update=ppo_update)
+                  init_opt=lambda tx, params: tx.init(params), update=ppo_update, regularises=True)

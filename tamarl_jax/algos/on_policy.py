@@ -36,7 +36,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from tamarl_jax.algos import cost as C
 from tamarl_jax.algos import networks as nets
+from tamarl_jax.algos import pretrain as PT
 from tamarl_jax.algos.core import (
     STATS_KEY,
     CommonConfig,
@@ -49,13 +51,19 @@ from tamarl_jax.algos.core import (
     truncation_bootstrap,
 )
 from tamarl_jax.algos.gae import gae
-from tamarl_jax.algos.rollout import EnvBatch, reduce_records, step_record
-from tamarl_jax.algos.scheduler import CARRY_KEY, Scheduler
+from tamarl_jax.algos.losses import minibatch_epochs
+from tamarl_jax.algos.rollout import EnvBatch, live_mean, recording, reduce_records, step_record
+from tamarl_jax.algos.scheduler import CARRY_KEY, Scheduler, SchedulerConfig
 from tamarl_jax.algos.value_norm import ValueNorm
 from tamarl_jax.checks import ConfigError, is_int, is_num
 from tamarl_jax.envs import api
 
 SCHEDULER_KEY = "scheduler"
+COST_CRITIC_KEY = "cost_critic"
+LEARN_FROM = ("proposal", "executed")
+# |a| bound of an executed action whose pre-squash value is stored (atanh(1 - 1e-3) = 3.8); the
+# entries beyond it are counted in the metric ``executed_saturated``
+EXEC_BOUND = 1.0 - 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,6 +100,20 @@ class MAPPOConfig(CommonConfig):
     ratio of the surrogate's gain to its linear prediction (HARL's defaults). The learned
     scheduler (``scheduler.mode: learned``) trains by its own PPO update in the same program
     (rollout_len must then be a multiple of the scenario's schedule.control_steps).
+
+    The safety layer in the learning signal (``safety.mode: active``). learn_from: "proposal"
+    (the policy's own sample and its log-probability are stored, the layer is part of the
+    environment) or "executed" (the action the layer executed, averaged over the held control
+    steps, is stored with the behaviour policy's log-density at it, so the policy's likelihood
+    moves towards what was executed; docs/training.md). intervention_coef: lambda_int of the
+    intervention regulariser (paper Section 4.4.1): the loss gains lambda_int times the mean
+    over agent-transitions of m ||tanh(mu(o)) - a_exec||^2, with m the share of the
+    transition's control steps at which the arm's executed action differed from its proposal
+    (by more than safety.epsilon) and a_exec the executed action, so the policy learns to propose
+    what the layer would let through. pretrain: the demonstration warm
+    start (a YAML ``pretrain:`` section, ``algos.pretrain``). cost: the constraint of
+    PPO-Lagrangian (a YAML ``cost:`` section, ``algos.cost``): a cost critic of its own and the
+    advantage (A_r - lambda A_c) / (1 + lambda) in every actor update.
     """
 
     SECTION: ClassVar[str] = "mappo"
@@ -115,6 +137,10 @@ class MAPPOConfig(CommonConfig):
     ls_steps: int = 10
     ls_backtrack: float = 0.8
     ls_accept_ratio: float = 0.5
+    learn_from: str = "proposal"
+    intervention_coef: float = 0.0
+    pretrain: PT.PretrainConfig = PT.PretrainConfig()
+    cost: C.CostConfig = C.CostConfig()
 
     def validate(self) -> "MAPPOConfig":
         """Self after checking every field; raises ConfigError naming the first bad field."""
@@ -139,7 +165,21 @@ class MAPPOConfig(CommonConfig):
         need(is_int(self.ls_steps) and 1 <= self.ls_steps <= 50, "ls_steps", "an integer in [1, 50]")
         need(is_num(self.ls_backtrack) and 0 < self.ls_backtrack < 1, "ls_backtrack", "in (0, 1)")
         need(is_num(self.ls_accept_ratio) and 0 <= self.ls_accept_ratio < 1, "ls_accept_ratio", "in [0, 1)")
+        need(self.learn_from in LEARN_FROM, "learn_from", f"one of {list(LEARN_FROM)}")
+        active = self.safety.mode == "active"
+        need(self.learn_from == "proposal" or active, "learn_from",
+             "'proposal' unless safety.mode is 'active' (no layer moves the action)")
+        need(is_num(self.intervention_coef) and 0 <= self.intervention_coef <= 100, "intervention_coef", "in [0, 100]")
+        need(self.intervention_coef == 0 or active, "intervention_coef",
+             "0 unless safety.mode is 'active' (no layer moves the action)")
+        need(isinstance(self.pretrain, PT.PretrainConfig), "pretrain", "a PretrainConfig")
+        need(isinstance(self.cost, C.CostConfig), "cost", "a CostConfig")
         return self
+
+    @property
+    def records_execution(self) -> bool:
+        """Whether the rollout keeps the executed actions (for learn_from or the regulariser)."""
+        return self.learn_from == "executed" or self.intervention_coef > 0
 
     @property
     def env_steps_per_update(self) -> int:
@@ -175,7 +215,8 @@ class ActorUpdate:
     critic, tx, params, opt_state, value_norm, batch, key, n_arms, aux_loss) -> (params,
     opt_state, metrics averaged over the update); ``value_norm`` already includes the batch's
     targets. check(cfg, n_arms): raises ConfigError for a batch layout the update cannot take.
-    takes_aux: the update adds a ``Hooks.aux_loss``.
+    takes_aux: the update adds a ``Hooks.aux_loss`` (and the warm start's DAPG term).
+    regularises: the update adds the intervention regulariser (``intervention_coef``).
     """
 
     policy: Callable
@@ -184,6 +225,7 @@ class ActorUpdate:
     update: Callable
     check: Callable = lambda cfg, n_arms: None
     takes_aux: bool = True
+    regularises: bool = False
 
 
 @struct.dataclass
@@ -200,6 +242,10 @@ class Transition:
     episode ended). With the learned scheduler, sched: its ``scheduler.Record`` of the step
     (decided before the arms act) and sched_reward (E,) the step's scheduler reward (eq. 25,
     non-finite entries 0); None otherwise.
+    With ``records_execution`` (learn_from executed or the regulariser), a_exec (E, N, A)
+    the executed action averaged over the live held control steps and moved (E, N) the share
+    of them at which it differed from the proposal; with a cost, cost (E,) the transition's cost
+    and cost_value (E, N) the cost critic's V_c(s_t); None otherwise.
     """
 
     obs: jax.Array
@@ -216,11 +262,16 @@ class Transition:
     next_status: jax.Array
     sched: Any = None
     sched_reward: Any = None
+    a_exec: Any = None
+    moved: Any = None
+    cost: Any = None
+    cost_value: Any = None
 
 
 @struct.dataclass
 class Batch:
-    """Flat agent-transitions for the update (leading axis B = T * E * N, the agent fastest)."""
+    """Flat agent-transitions for the update (leading axis B = T * E * N, the agent fastest);
+    a_exec / moved as in ``Transition`` (None unless recorded)."""
 
     obs: jax.Array
     global_state: jax.Array
@@ -231,6 +282,17 @@ class Batch:
     target: jax.Array
     status: jax.Array
     next_status: jax.Array
+    a_exec: Any = None
+    moved: Any = None
+
+
+@struct.dataclass
+class CostState:
+    """The cost critic's optimiser state and the Lagrange multiplier (its parameters are
+    ``params["cost_critic"]``)."""
+
+    opt_state: Any
+    multiplier: C.Multiplier
 
 
 @struct.dataclass
@@ -247,6 +309,9 @@ class TrainState:
     update: jax.Array
     env_steps: jax.Array
     sched: Any = None
+    cost: Any = None
+    demos: Any = None
+    pretrain_info: Any = None
 
 
 def optimizer(cfg: MAPPOConfig, n_minibatches: int = 1) -> optax.GradientTransformation:
@@ -261,7 +326,7 @@ def optimizer(cfg: MAPPOConfig, n_minibatches: int = 1) -> optax.GradientTransfo
 def trainable(params: dict) -> dict:
     """The part of ``params`` the arms' optimiser trains (everything but the input-normalisation
     moments and the learned scheduler, which has its own update)."""
-    return {k: v for k, v in params.items() if k not in (STATS_KEY, SCHEDULER_KEY)}
+    return {k: v for k, v in params.items() if k not in (STATS_KEY, SCHEDULER_KEY, COST_CRITIC_KEY)}
 
 
 def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks = Hooks()) -> Trainer:
@@ -277,11 +342,23 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
     critic = nets.Critic(hidden=cfg.hidden, risk_classes=3 if cfg.risk_head_coef > 0 else 0)
     n_minibatches = cfg.check_batch(n)
     plugin.check(cfg, n)
+    if cfg.pretrain.aux_coef > 0 and not plugin.takes_aux:
+        raise ConfigError(f"pretrain.aux_coef must be 0 with mappo.algo = {cfg.algo!r} (its actors train one by one)")
+    if cfg.intervention_coef > 0 and not plugin.regularises:
+        raise ConfigError(f"mappo.intervention_coef must be 0 with mappo.algo = {cfg.algo!r} (its update has no "
+                          "intervention regulariser)")
+    cost_on = cfg.cost.enabled
+    if cost_on and env.topo_cfg is None:
+        raise ConfigError("cost.kind must be 'none' for an environment without topology")
+    cost_critic = nets.Critic(hidden=cfg.hidden) if cost_on else None
+    cost_tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.cost.critic_lr, eps=1e-5))
+    cost_gamma = cfg.cost.gamma ** cfg.action_repeat
     tx = optimizer(cfg, n_minibatches)
     envs = EnvBatch(env, cfg.num_envs, cfg.reset_pool, cfg.safety)
     topo_cfg, control_steps = envs.topo_cfg, envs.control_steps
     execute = envs.executor(hooks.action_filter)
     sched = Scheduler(env, cfg.scheduler) if cfg.scheduler.learned else None
+    demos_from = _demonstrator(cfg, env, policy) if cfg.pretrain.enabled else None
     if sched is not None and cfg.rollout_len % control_steps:
         raise ConfigError(f"mappo.rollout_len must be a multiple of schedule.control_steps = {control_steps} with the "
                           f"learned scheduler (its decisions fall on schedule-step boundaries), got {cfg.rollout_len}")
@@ -295,6 +372,12 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
 
     def values(params, vn, gs, obs):
         return vn.denormalize(raw_values(params, gs, obs))
+
+    def cost_values(params, gs, obs):
+        """The cost critic's V_c (..., N) from the global state (..., G) and the observations (..., N, O)."""
+        obs, gs = normalise_inputs(params, obs, gs)
+        g = jnp.broadcast_to(gs[..., None, :], gs.shape[:-1] + (n, gs.shape[-1]))
+        return cost_critic.apply(params[COST_CRITIC_KEY], g, obs)
 
     def gs_norm(params):
         """The scheduler's input normalisation: the critic's global-state moments (identity without obs_norm)."""
@@ -313,16 +396,28 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
         if hooks.aux_params is not None:
             params["aux"] = hooks.aux_params
         es = envs.reset(k_env)
-        opt_state = plugin.init_opt(tx, params)
         if cfg.obs_norm:
             params[STATS_KEY] = input_norm_init(env, cfg.obs_norm_std_min, es.obs, api.global_state(es))
+        vn = ValueNorm.init(cfg.value_norm_beta)
+        demos = info = None
+        if demos_from is not None:
+            # the warm start (its key folded from the seed's, so the RL's own stream is unchanged)
+            params, vn, demos, info = _warm_start(cfg, demos_from, policy, raw_values if cfg.pretrain.critic else None,
+                                                  params, vn, jax.random.fold_in(k_env, 11))
+            demos = demos if cfg.pretrain.aux_coef > 0 else None
+        opt_state = plugin.init_opt(tx, trainable(params))
+        cost_state = None
+        if cost_on:
+            params[COST_CRITIC_KEY] = cost_critic.init(jax.random.fold_in(k_c, 3), gs, obs)
+            cost_state = CostState(opt_state=cost_tx.init(params[COST_CRITIC_KEY]),
+                                   multiplier=C.Multiplier.init(cfg.cost))
         sched_state = None
         if sched is not None:
             params[SCHEDULER_KEY], sched_state = sched.init(jax.random.fold_in(k_a, 1))
             es = sched.with_carry(es)
-        return TrainState(params=params, opt_state=opt_state, value_norm=ValueNorm.init(cfg.value_norm_beta),
-                          env_state=es, key=key, update=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
-                          sched=sched_state)
+        return TrainState(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,
+                          update=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32), sched=sched_state,
+                          cost=cost_state, demos=demos, pretrain_info=info)
 
     def discount(s):
         return step_discount(cfg, api.status(s), topo_cfg, control_steps)
@@ -341,8 +436,22 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
         v_raw = raw_values(params, gs, s.obs)
         v = vn.denormalize(v_raw)
         status = api.status(s)
-        s2, (final_gs, final_obs, next_status), pool_index, reward, gamma, sinfo, live = envs.step_held(
-            s, act, pool, pool_index, cfg.action_repeat, execute, discount)
+        s2, (final_gs, final_obs, next_status), pool_index, reward, gamma, sinfo, live, statuses = envs.step_held(
+            s, act, pool, pool_index, cfg.action_repeat, recording(execute) if cfg.records_execution else execute,
+            discount)
+        a_exec = moved = cost = cost_v = None
+        if cfg.records_execution:
+            sinfo, executed = sinfo
+            a_exec = live_mean(executed, live)
+            # a control step moved an arm where its executed action differs from the proposal
+            moved = live_mean((jnp.max(jnp.abs(executed - act), -1) > cfg.safety.epsilon).astype(jnp.float32), live)
+            if cfg.learn_from == "executed":
+                # the executed action where it was moved, the proposal's own sample elsewhere
+                u = jnp.where(moved[..., None] > 0, jnp.arctanh(jnp.clip(a_exec, -EXEC_BOUND, EXEC_BOUND)), u)
+                logp = nets.squashed_log_prob(mean, log_std, u)
+        if cost_on:
+            cost = C.held_costs(status, statuses, live, cfg.cost.kind)
+            cost_v = cost_values(params, gs, s.obs)
         boot = truncation_bootstrap(cfg, gamma, api.truncated(s2), values(params, vn, final_gs, final_obs))
         bad = ~jnp.all(jnp.isfinite(reward) & jnp.isfinite(boot), axis=-1)
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
@@ -354,7 +463,7 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
             s_rew = jnp.where(jnp.isfinite(s_rew), s_rew, 0.0)
         tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
                         done=s2.done, gamma=gamma, bootstrap=boot, status=status, next_status=next_status,
-                        sched=rec, sched_reward=s_rew)
+                        sched=rec, sched_reward=s_rew, a_exec=a_exec, moved=moved, cost=cost, cost_value=cost_v)
         ep = step_record(s2, reward, bad, sinfo, sched is not None, live)
         return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
@@ -381,15 +490,36 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
         adv, ret = advantages(params, vn, traj, es)
         vn = vn.update(ret)
         t, e = cfg.rollout_len, cfg.num_envs
+        extra = {}
+        if cost_on:
+            last_c = cost_values(params, api.global_state(es), es.obs)
+            adv_c, ret_c = gae(bt(traj.cost), traj.cost_value, bt(traj.done), jnp.full((t, e, n), cost_gamma),
+                               last_c, cfg.gae_lambda)
+            adv = C.combined_advantage(adv, adv_c, ts.cost.multiplier.value)
         gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
         flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
         obs_in, gs_in = normalise_inputs(params, traj.obs, gs)
+        rec = cfg.records_execution
         batch = Batch(obs=flat(obs_in), global_state=flat(gs_in), u=flat(traj.u),
                       log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv),
-                      target=flat(ret), status=flat(bt(traj.status)), next_status=flat(bt(traj.next_status)))
+                      target=flat(ret), status=flat(bt(traj.status)), next_status=flat(bt(traj.next_status)),
+                      a_exec=flat(traj.a_exec) if rec else None, moved=flat(traj.moved) if rec else None)
+        if rec:
+            extra["executed_moved"] = jnp.mean(traj.moved)
+            extra["executed_saturated"] = jnp.mean(((traj.moved > 0)[..., None] & (jnp.abs(traj.a_exec) > EXEC_BOUND))
+                                                   .astype(jnp.float32))
+        aux = hooks.aux_loss
+        if cfg.pretrain.aux_coef > 0:
+            key, k_aux = jax.random.split(key)
+            aux, extra["dapg_weight"] = _dapg(cfg.pretrain, policy, params, ts.demos, ts.update, k_aux, hooks.aux_loss)
         key, k = jax.random.split(key)
-        params, opt_state, info = plugin.update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k, n,
-                                                hooks.aux_loss)
+        params, opt_state, info = plugin.update(cfg, actor, critic, tx, params, ts.opt_state, vn, batch, k, n, aux)
+        cost_state = ts.cost
+        if cost_on:
+            key, k_c = jax.random.split(key)
+            params, cost_state, c_info = _fit_cost(cfg, cost_critic, cost_tx, params, ts.cost, traj, ret_c, k_c,
+                                                   env.max_episode_steps)
+            extra.update(c_info)
         sched_state = ts.sched
         if sched is not None:
             # before the input moments move: the scheduler's replay must see the rollout's inputs
@@ -406,9 +536,9 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
         metrics = reduce_records(ep, cfg.reset_pool, pool_index)
         steps = ts.env_steps + t * e * cfg.action_repeat
         metrics.update(info, env_steps=steps, update=ts.update + 1, value_mean=vn.stats()[0],
-                       value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]))
+                       value_std=vn.stats()[1], log_std=jnp.mean(params["actor"]["params"]["log_std"]), **extra)
         ts = ts.replace(params=params, opt_state=opt_state, value_norm=vn, env_state=es, key=key,
-                        update=ts.update + 1, env_steps=steps, sched=sched_state)
+                        update=ts.update + 1, env_steps=steps, sched=sched_state, cost=cost_state)
         return ts, metrics
 
     def train_chunk(ts: TrainState, n_updates: int):
@@ -428,3 +558,130 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
     return Trainer(config=cfg, env=env, init=init, train_chunk=train_chunk, train=train, act=act, collect=collect,
                    advantages=advantages, schedule=None if sched is None else schedule,
                    schedule_init=None if sched is None else sched.with_carry, hold=cfg.action_repeat)
+
+
+def _demonstrator(cfg: MAPPOConfig, env, policy):
+    """record(key, params, by_clone) -> (Demos, metrics) of one round of the warm start
+    (``algos.pretrain``): ``pcfg.envs`` environments of the training environment with the
+    demonstrator's schedule rule, behind the backup stage where configured, driven for
+    ``decisions`` decisions (each held for ``action_repeat`` control steps) by the scripted
+    controller, or where ``by_clone`` by the current clone's mean action (``params``), and
+    labelled at each decision state with the demonstrator's action as the layer executes it
+    there."""
+    from tamarl_jax.envs.scripted import reach_policy
+    from tamarl_jax.safety import SafetyConfig
+
+    pcfg = cfg.pretrain
+    d_env = make_env_for(dataclasses.replace(cfg, env_overrides=PT.demo_overrides(pcfg, cfg.env_overrides),
+                                             scheduler=SchedulerConfig()))
+    if getattr(d_env, "reach", None) is None:
+        raise ConfigError("pretrain.demonstrator must be 'none' for an environment without the arms' reach table")
+    if (d_env.observation_size, d_env.global_state_size) != (env.observation_size, env.global_state_size):
+        raise ConfigError("pretrain.demonstrator: its environment's observations differ from the training one's")
+    d_envs = EnvBatch(d_env, pcfg.envs, 4, PT.demo_safety(pcfg) or SafetyConfig())
+    execute = d_envs.executor()
+    act_of = jax.vmap(reach_policy(d_env))
+    discount = lambda st: step_discount(cfg, api.status(st), d_envs.topo_cfg, d_envs.control_steps)
+
+    def record(key, params, by_clone):
+        k_reset, k_pool = jax.random.split(key)
+        pool, pool_index = d_envs.pool(k_pool)
+
+        def body(carry, _):
+            s, pool_index = carry
+            demo = act_of(s.pipeline_state)
+            label = execute(demo, s)[0]
+            mine = jnp.tanh(policy(params["actor"], normalise_inputs(params, s.obs)[0])[0])
+            s2, _, pool_index, reward, gamma, _, _, _ = d_envs.step_held(
+                s, jnp.where(by_clone, mine, demo), pool, pool_index, cfg.action_repeat, execute, discount)
+            ended = api.episode_done(s2)
+            comp = jnp.sum(ended * api.episode_metrics(s2)["completion_rate"])
+            return (s2, pool_index), (s.obs, api.global_state(s), label, reward, s2.done, gamma, comp)
+
+        (_, pool_index), (obs, gs, act, reward, done, gamma, comp) = jax.lax.scan(
+            body, (d_envs.reset(k_reset), pool_index), None, pcfg.decisions)
+        bad = ~jnp.isfinite(reward)
+        ret, valid = PT.returns(jnp.where(bad, 0.0, reward), done, gamma)
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        demos = PT.Demos(obs=flat(obs), global_state=flat(gs), action=flat(act), ret=flat(ret), valid=flat(valid),
+                         weight=jnp.ones(valid.size, jnp.float32))
+        info = {"episodes": jnp.sum(done), "completion": jnp.sum(comp) / jnp.maximum(jnp.sum(done), 1.0),
+                "nonfinite_rewards": jnp.sum(bad), "reset_pool_reused": jnp.sum(jnp.maximum(pool_index - 4, 0))}
+        return demos, info
+
+    return record
+
+
+def _warm_start(cfg: MAPPOConfig, record, policy, values, params: dict, vn, key):
+    """The warm start (``algos.pretrain``): ``rounds`` rounds of recording and cloning into one
+    buffer of every round's transitions, the first round driven by the demonstrator and the
+    later ones by the clone (DAgger); the input moments and the value moments are moved by the
+    first round's inputs and returns. Returns (params, ValueNorm, the buffer, metrics)."""
+    pcfg = cfg.pretrain
+    k_first, k_rounds = jax.random.split(key)
+    first, info0 = record(k_first, params, jnp.bool_(False))
+    if cfg.obs_norm:
+        params = input_norm_update(params, first.obs, first.global_state)
+    if pcfg.critic:
+        vn = vn.update(first.ret, jnp.broadcast_to(first.valid[:, None], first.ret.shape))
+    size = first.valid.shape[0]
+    buf = jax.tree.map(lambda x: jnp.concatenate([x] + [jnp.zeros_like(x)] * (pcfg.rounds - 1)), first)
+    start = PT.bc_error(policy, params["actor"], normalise_inputs(params, first.obs)[0], first.action)
+    params, bc = PT.clone(policy, values, params, vn, buf, pcfg, cfg.max_grad_norm, jax.random.fold_in(k_rounds, 0))
+    info = {"pretrain_episodes": info0["episodes"], "pretrain_demo_completion": info0["completion"],
+            "pretrain_nonfinite_rewards": info0["nonfinite_rewards"],
+            "pretrain_reset_pool_reused": info0["reset_pool_reused"],
+            "pretrain_value_loss_start": bc["pretrain_value_loss_start"]}
+
+    def one_round(carry, r):
+        params, buf = carry
+        k_rec, k_bc = jax.random.split(jax.random.fold_in(k_rounds, r))
+        new, rec = record(k_rec, params, jnp.bool_(True))
+        buf = jax.tree.map(lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, r * size, 0), buf, new)
+        params, bc = PT.clone(policy, values, params, vn, buf, pcfg, cfg.max_grad_norm, k_bc)
+        return (params, buf), (rec["completion"], bc)
+
+    if pcfg.rounds > 1:
+        (params, buf), (comp, bcs) = jax.lax.scan(one_round, (params, buf), jnp.arange(1, pcfg.rounds))
+        bc = jax.tree.map(lambda x: x[-1], bcs)
+        info["pretrain_clone_completion"] = comp[-1]
+    info.update(pretrain_bc_error_start=start, pretrain_bc_error=bc["pretrain_bc_error"],
+                pretrain_value_loss=bc["pretrain_value_loss"])
+    return params, vn, buf, info
+
+
+def _dapg(pcfg, policy, params, demos, update, key, user_aux):
+    """(the update's auxiliary loss: the DAPG term on ``aux_batch`` drawn joint transitions of the
+    recording, weighted aux_coef * aux_decay ** update, plus the user hook's; the weight)."""
+    d = demos.action.shape[0]
+    idx = jax.random.permutation(key, d)[:pcfg.aux_batch]
+    part = jax.tree.map(lambda x: x[idx], demos)
+    weight = pcfg.aux_coef * jnp.asarray(pcfg.aux_decay, jnp.float32) ** update
+    dapg = PT.aux_bc_loss(policy, normalise_inputs(params, part.obs)[0], part.action, weight)
+    if user_aux is None:
+        return dapg, weight
+    return (lambda p, mb: dapg(p, mb) + user_aux(p, mb)), weight
+
+
+def _fit_cost(cfg, cost_critic, cost_tx, params, cost_state: CostState, traj: Transition, ret_c, key,
+              episode_steps: int):
+    """The cost critic's regression of the rollout's cost returns (the update's epochs and
+    minibatch size over its agent-transitions) and the multiplier's step on the measured J_c;
+    returns (params, CostState, metrics)."""
+    t, e, n = ret_c.shape
+    gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
+    flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
+    obs, gs = normalise_inputs(params, traj.obs, gs)
+    data = {"gs": flat(gs), "obs": flat(obs), "ret": flat(ret_c)}
+
+    def loss(p, mb):
+        err = 0.5 * jnp.mean(jnp.square(cost_critic.apply(p, mb["gs"], mb["obs"]) - mb["ret"]))
+        return err, {"cost_value_loss": err}
+
+    new, opt_state, info = minibatch_epochs(loss, cost_tx, params[COST_CRITIC_KEY], cost_state.opt_state, data, key,
+                                            cfg.epochs, cfg.minibatch_size)
+    j_c = C.episode_cost(traj.cost, cfg.action_repeat, episode_steps)
+    mult = C.update_multiplier(cfg.cost, cost_state.multiplier, j_c)
+    metrics = {"cost_episode": j_c, "lagrange_multiplier": cost_state.multiplier.value,
+               "cost_value_loss": jnp.mean(info["cost_value_loss"])}
+    return {**params, COST_CRITIC_KEY: new}, CostState(opt_state=opt_state, multiplier=mult), metrics

@@ -21,6 +21,8 @@ import yaml
 import copy
 
 from tamarl_jax.algos import registry
+from tamarl_jax.algos.cost import CostConfig
+from tamarl_jax.algos.pretrain import PretrainConfig
 from tamarl_jax.algos.scheduler import SchedulerConfig
 from tamarl_jax.checks import Checker, ConfigError, is_int, suggest, unknown_field
 from tamarl_jax.safety import SafetyConfig
@@ -79,10 +81,12 @@ class RunConfig:
 def top_keys() -> tuple[str, ...]:
     """The top-level fields of a training config (the algorithm sections are the registry's, so
     an algorithm registered with a section of its own gets it)."""
-    return ("algo", "scenario", "env") + registry.sections() + ("safety", "scheduler", "run")
+    return ("algo", "scenario", "env") + registry.sections() + tuple(NESTED) + ("run",)
 # an algorithm config's fields that a config file sets at the top level or in their own section
-SET_ELSEWHERE = {"algo", "scenario", "env_overrides", "safety", "scheduler"}
-SECTION_CLASSES = {"safety": SafetyConfig, "scheduler": SchedulerConfig, "run": RunConfig}
+# the sections that are fields of an algorithm config, each set at the top level (safety: ...)
+NESTED = {"safety": SafetyConfig, "scheduler": SchedulerConfig, "pretrain": PretrainConfig, "cost": CostConfig}
+SET_ELSEWHERE = {"algo", "scenario", "env_overrides"} | set(NESTED)
+SECTION_CLASSES = {**NESTED, "run": RunConfig}
 
 
 def _section_class(name: str):
@@ -192,15 +196,17 @@ def from_dict(data: dict, algo: str | None = None, seeds: int | None = None, upd
     run = _fields("run", data.get("run"), RunConfig)
     if seeds is not None:
         run["seeds"] = seeds
-    if "safety" in fields:
-        raise ConfigError(f"{section}.safety is set at the top level (safety:)")
-    if "scheduler" in fields:
-        raise ConfigError(f"{section}.scheduler is set at the top level (scheduler:)")
+    for name in NESTED:
+        if name in fields:
+            raise ConfigError(f"{section}.{name} is set at the top level ({name}:)")
+    owned = {f.name for f in dataclasses.fields(registry.TABLE[algo].config_class)}
+    for name in NESTED:
+        if data.get(name) is not None and name not in owned:
+            raise ConfigError(f"{name}: is not a setting of algo {algo!r} (the on-policy family has it)")
     try:
-        safety = SafetyConfig(**_fields("safety", data.get("safety"), SafetyConfig))
-        scheduler = SchedulerConfig(**_fields("scheduler", data.get("scheduler"), SchedulerConfig))
-        mcfg = registry.config_for(algo, scenario=data.get("scenario", "simple"), env_overrides=env, safety=safety,
-                                   scheduler=scheduler, **fields)
+        nested = {name: cls(**_fields(name, data.get(name), cls)) for name, cls in NESTED.items() if name in owned}
+        mcfg = registry.config_for(algo, scenario=data.get("scenario", "simple"), env_overrides=env, **nested,
+                                   **fields)
         rcfg = RunConfig(**run).validate()
     except TypeError as e:
         raise ConfigError(f"bad config value: {e}") from None
@@ -253,10 +259,9 @@ def to_dict(mcfg, rcfg: RunConfig) -> dict:
     """The config mapping that ``from_dict`` turns back into (mcfg, rcfg)."""
     m = dataclasses.asdict(mcfg)
     section = registry.config_section(mcfg.algo)
-    algo, scenario, env, safety = m.pop("algo"), m.pop("scenario"), m.pop("env_overrides"), m.pop("safety")
-    scheduler = m.pop("scheduler")
+    algo, scenario, env = m.pop("algo"), m.pop("scenario"), m.pop("env_overrides")
+    nested = {name: m.pop(name) for name in NESTED if name in m}
     for k in ("hidden", "critic_hidden"):
         if k in m:
             m[k] = list(m[k])
-    return {"algo": algo, "scenario": scenario, "env": env, section: m, "safety": safety, "scheduler": scheduler,
-            "run": dataclasses.asdict(rcfg)}
+    return {"algo": algo, "scenario": scenario, "env": env, section: m, **nested, "run": dataclasses.asdict(rcfg)}

@@ -136,6 +136,15 @@ def start_run(mcfg, rcfg: RunConfig, out: str, resume: bool, force: bool, log: C
         log(f"initialising {rcfg.seeds} seeds x {mcfg.num_envs} environments of {mcfg.scenario} "
             f"(the first call compiles the resets) ...")
         state = b.init_on(shardings)(keys)
+        warm = warm_start(state)
+        if warm:
+            pc = mcfg.pretrain
+            clone = (f", {pc.rounds - 1} DAgger rounds (the clone's completion {100 * warm['pretrain_clone_completion']:.1f} %)"
+                     if "pretrain_clone_completion" in warm else "")
+            log(f"warm start: {pc.demonstrator}{'' if pc.backup_tau is None else ' behind the backup stage'} "
+                f"({100 * warm['pretrain_demo_completion']:.1f} % completion on {warm['pretrain_episodes']:.0f} episodes"
+                f"){clone}; cloning error {warm['pretrain_bc_error_start']:.3f} -> {warm['pretrain_bc_error']:.3f}, "
+                f"value loss {warm['pretrain_value_loss_start']:.3f} -> {warm['pretrain_value_loss']:.3f}")
     done = int(host(state.update)[0])
     return cb.Run(mcfg=mcfg, rcfg=rcfg, out=out, ck_dir=ck_dir, main=main, log=log, clock=clock, t_call=t_call,
                   programs=programs, built=b, shardings=shardings, n_dev=n_dev, state=state, history=history,
@@ -222,6 +231,12 @@ def final_evaluation(run: cb.Run) -> None:
         run.log(line)
 
 
+def warm_start(state) -> dict:
+    """The warm start's metrics (``algos.pretrain``), mean over seeds; {} without one."""
+    info = getattr(state, "pretrain_info", None)
+    return {} if not info else {k: float(np.mean(host(v))) for k, v in info.items()}
+
+
 def results_payload(run: cb.Run) -> dict:
     """The results.json payload of a finished loop."""
     rcfg = run.rcfg
@@ -234,7 +249,7 @@ def results_payload(run: cb.Run) -> dict:
             "processes": jax.process_count(), "jax": jax.__version__,
             "final_eval": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": v}
                            for k, v in run.final.items()},
-            "evals": run.evals, "files": files}
+            "evals": run.evals, "files": files, **({"warm_start": warm_start(run.state)} if warm_start(run.state) else {})}
 
 
 def run_training(mcfg, rcfg: RunConfig, out: str, resume: bool = False, force: bool = False,
