@@ -16,6 +16,9 @@
 #   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
 #                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
 #                              BUDGET s each (three processes share the GPU, so the budget may stop them first)
+#   bench/gpu_suite.sh full    the full TA model on medium (configs/train_medium_full_gpu.yaml), the same with the greedy
+#                              scheduler, and MAPPO (train_medium_gpu.yaml), side by side on one GPU for BUDGET s each
+#                              (compare them at the evaluations all reached: the same env steps per update)
 #   bench/gpu_suite.sh sweep   learning per env step of variants of the CPU main job's config (2 seeds x 64 envs,
 #                              STEPS env steps per seed each, default about what the CPU trains in its 8 minutes
 #                              on a fast day; bench/sweep.py, BUDGET s in all)
@@ -150,6 +153,30 @@ long | ablate)
   done
   trap - EXIT INT TERM
   ;;
+full)
+  # the full TA model on medium, the same with the greedy scheduler, and MAPPO, side by side on one GPU
+  STEPS=${STEPS:-9830400}; BUDGET=${BUDGET:-500}
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.30
+  pids=""
+  trap 'kill $pids 2>/dev/null' EXIT INT TERM
+  "$PY" -m tamarl_jax.cli train --config medium_full_gpu --steps "$STEPS" --time-budget "$BUDGET" --no-progress \
+    --out /tmp/full > /tmp/full.log 2>&1 &
+  pids="$pids $!"
+  "$PY" -m tamarl_jax.cli train --config medium_full_gpu --steps "$STEPS" --time-budget "$BUDGET" --no-progress \
+    --out /tmp/full_greedy scheduler.mode=greedy > /tmp/full_greedy.log 2>&1 &
+  pids="$pids $!"
+  "$PY" -m tamarl_jax.cli train --config medium_gpu --algo mappo --steps "$STEPS" --time-budget "$BUDGET" --no-progress \
+    --out /tmp/mappo > /tmp/mappo.log 2>&1 &
+  pids="$pids $!"
+  set -- $pids
+  for name in full full_greedy mappo; do
+    wait "$1" || echo "$name failed (rc $?), see $OUT/$name.log"
+    shift
+    grep -E "^warm|^training|^update [0-9]+00/|eval:|^final|^  [a-zC]|^stopping" "/tmp/$name.log" | tail -20 | cut -c1-300
+    for f in metrics.csv evals.csv results.json; do cp "/tmp/$name/$f" "$OUT/${name}_$f" 2>/dev/null; done
+  done
+  trap - EXIT INT TERM
+  ;;
 sweep)
   STEPS=${STEPS:-552960}; BUDGET=${BUDGET:-480}
   VARIANTS=${VARIANTS:-"base;action_repeat=1,rollout_len=32,minibatch_size=1024;action_repeat=8,rollout_len=4,minibatch_size=128;action_repeat=4,rollout_len=4,minibatch_size=128;action_repeat=2,rollout_len=16,minibatch_size=512;lr=1e-3;clip_eps=0.2;ent_coef=0.003;gae_lambda=0.9"}
@@ -174,5 +201,5 @@ scheduler)
   VARIANTS=${VARIANTS:-"base;scheduler.mode=learned"}
   sweep scheduler simple_gpu 50
   ;;
-*) echo "usage: $0 bench|short|learn|claim|long|ablate|safety|offpolicy|devices|sweep|psweep|complex|scheduler" >&2; exit 2 ;;
+*) echo "usage: $0 bench|short|learn|claim|long|ablate|full|safety|offpolicy|devices|sweep|psweep|complex|scheduler" >&2; exit 2 ;;
 esac
