@@ -60,7 +60,7 @@ def simple_reach_states():
 # fill the end, and the workers finish together. Files not named keep their order after these.
 # test_train_cli.py comes before test_sharding.py: the latter's one-device programs are the
 # former's (the same short tiny config), read from the compilation cache when they were built.
-LONGEST_FIRST = ("test_train_cli.py", "test_env.py", "test_safety.py", "test_sharding.py", "test_off_policy.py",
+LONGEST_FIRST = ("test_full_model.py", "test_train_cli.py", "test_env.py", "test_safety.py", "test_sharding.py", "test_off_policy.py",
                  "test_physics_dynamics.py", "test_learning.py", "test_mappo.py", "test_scheduler.py", "test_registry.py",
                  "test_physics_statics.py", "test_physics_api.py", "test_braid.py", "test_notebooks.py", "test_happo.py",
                  "test_training_wiring.py", "test_physics_solvers.py", "test_reach_cache.py",
