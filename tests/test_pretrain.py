@@ -14,6 +14,7 @@ from tamarl_jax.algos import pretrain as PT
 from tamarl_jax.algos.losses import intervention_regulariser
 from tamarl_jax.algos.value_norm import ValueNorm
 from tamarl_jax.checks import ConfigError
+from tamarl_jax.safety import SafetyConfig
 
 
 def test_returns_by_hand():
@@ -115,7 +116,10 @@ def test_pretrain_fields_are_validated(field, value):
 @pytest.mark.parametrize("fields,name", [({"learn_from": "both"}, "learn_from"),
                                          ({"learn_from": "executed"}, "learn_from"),
                                          ({"intervention_coef": 0.1}, "intervention_coef"),
-                                         ({"intervention_coef": -1.0}, "intervention_coef")])
+                                         ({"intervention_coef": -1.0}, "intervention_coef"),
+                                         ({"dual_clip": 1.05}, "dual_clip"),
+                                         ({"learn_from": "executed", "safety": SafetyConfig(mode="active")},
+                                          "dual_clip")])
 def test_safety_learning_fields_are_validated(fields, name):
     """learn_from and intervention_coef take their ranges, and need an active layer."""
     from tamarl_jax.algos.on_policy import MAPPOConfig
@@ -135,3 +139,42 @@ def test_sections_belong_to_the_on_policy_family():
         from_dict({"algo": "maddpg", "pretrain": {"demonstrator": "reach"}})
     with pytest.raises(ConfigError, match="cost.*budgt.*did you mean.*budget"):
         from_dict({"algo": "ta_mappo", "cost": {"budgt": 1.0}})
+
+
+def test_dual_clip_by_hand_and_the_cap_changes_no_gradient():
+    """Dual-clip PPO: with A < 0 the objective is max(min(r A, clip(r) A), c A); past c it is
+    flat in r, so the ratio computed as min(r, c) gives the same loss and gradient as the
+    uncapped one (a constructed log-probability far past log c)."""
+    from tamarl_jax.algos.losses import clipped_surrogate, policy_terms
+
+    adv = jnp.asarray([-1.0, 1.0, -1.0, 1.0])  # normalised to itself (mean 0, std 1)
+    ratio = jnp.asarray([5.0, 5.0, 2.0, 0.5])
+    c, eps = 3.0, 0.1
+    want = -np.mean([max(min(5 * -1, 1.1 * -1), 3 * -1), min(5.0, 1.1), min(2 * -1, 1.1 * -1), min(0.5, 0.9)])
+    assert float(clipped_surrogate(ratio, adv, eps, dual_clip=c)) == pytest.approx(want, rel=1e-6)
+    actor, p = _actor(o=2, a=1)
+    obs = jnp.ones((4, 2))
+    u = jnp.full((4, 1), 2.0)
+    mean, log_std = actor.apply(p, obs)
+    lp = nets.squashed_log_prob(mean, log_std, u)
+    old = lp - jnp.asarray([30.0, 30.0, 0.5, -0.5])  # two ratios of e^30: far past c, one each side
+    loss = lambda prm, cap: policy_terms(actor, prm, obs, u, old, adv, eps, dual_clip=cap)[0]
+    g_cap = jax.grad(lambda prm: loss(prm, c))(p)
+    info = policy_terms(actor, p, obs, u, old, adv, eps, dual_clip=c)[2]
+    assert float(info["ratio_capped"]) == 0.5
+
+    def uncapped(prm):  # the same objective with the ratio taken as it is
+        m, ls = actor.apply(prm, obs)
+        r = jnp.exp(nets.squashed_log_prob(m, ls, u) - old)
+        return clipped_surrogate(r, adv, eps, dual_clip=c)
+
+    g_ref = jax.grad(uncapped)(p)
+    for a, b in zip(jax.tree.leaves(g_cap), jax.tree.leaves(g_ref)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_cloning_targets_stay_inside_the_action_box():
+    """Targets on the box's edge are cloned at |a| = 0.99 and counted."""
+    a, share = PT.bounded_targets(jnp.asarray([1.0, -1.0, 0.5, -0.995]))
+    np.testing.assert_allclose(a, [0.99, -0.99, 0.5, -0.99])
+    assert float(share) == 0.75

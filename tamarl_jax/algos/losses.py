@@ -26,15 +26,18 @@ def weighted_mean(x: jax.Array, weight: Optional[jax.Array] = None) -> jax.Array
 
 
 def clipped_surrogate(ratio: jax.Array, adv: jax.Array, clip_eps: float, factor=1.0,
-                      weight: Optional[jax.Array] = None) -> jax.Array:
+                      weight: Optional[jax.Array] = None, dual_clip: float = 0.0) -> jax.Array:
     """PPO's clipped objective to minimise, -mean(M min(r A, clip(r, 1 - eps, 1 + eps) A)),
     with the advantages A normalised over the minibatch. With ``weight`` (0/1 of the shape of
     ``ratio``) the means and the advantage moments run over the entries of weight 1 only (the
-    scheduler's decision steps)."""
+    scheduler's decision steps). With ``dual_clip`` c > 1 (dual-clip PPO, Ye et al. 2020), the
+    objective of a negative advantage is also bounded below by c A."""
     mu = weighted_mean(adv, weight)
     sd = jnp.sqrt(weighted_mean(jnp.square(adv - mu), weight))
     adv = (adv - mu) / (sd + 1e-8)
     obj = jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * adv)
+    if dual_clip > 0:
+        obj = jnp.where(adv < 0, jnp.maximum(obj, dual_clip * adv), obj)
     return -weighted_mean(factor * obj, weight)
 
 
@@ -78,19 +81,29 @@ def intervention_regulariser(mean: jax.Array, a_exec: jax.Array, moved: jax.Arra
     return jnp.mean(moved * jnp.sum(jnp.square(jnp.tanh(mean) - a_exec), axis=-1))
 
 
-def policy_terms(actor: nets.Actor, actor_params, obs, u, log_prob_old, adv, clip_eps: float, factor=1.0):
+def policy_terms(actor: nets.Actor, actor_params, obs, u, log_prob_old, adv, clip_eps: float, factor=1.0,
+                 dual_clip: float = 0.0):
     """(clipped surrogate, mean entropy of the squashed policy at the stored actions, info) of
     the actor ``actor_params`` on stored pre-squash actions ``u``; info: pg_loss, entropy,
     approx_kl (the k3 estimate of KL(old || new)) and clip_frac (the share of ratios outside the
-    clip range)."""
+    clip range). With ``dual_clip`` c > 1 the surrogate is dual-clip PPO's, and the ratio is
+    computed as min(r, c): past c both the clipped and the dual-clipped objective are flat in r,
+    so the cap changes neither loss nor gradient, and keeps exp(log r) finite for stored actions
+    the behaviour policy was unlikely to take (the executed actions of ``learn_from``); info adds
+    ratio_capped, the share of ratios past c."""
     mean, log_std = actor.apply(actor_params, obs)
     logp = nets.squashed_log_prob(mean, log_std, u)
     log_ratio = logp - log_prob_old
+    capped = {}
+    if dual_clip > 0:
+        over = log_ratio > jnp.log(dual_clip)
+        log_ratio = jnp.minimum(log_ratio, jnp.log(dual_clip))
+        capped = {"ratio_capped": jnp.mean(over.astype(jnp.float32))}
     ratio = jnp.exp(log_ratio)
-    pg = clipped_surrogate(ratio, adv, clip_eps, factor)
+    pg = clipped_surrogate(ratio, adv, clip_eps, factor, dual_clip=dual_clip)
     ent = jnp.mean(nets.squashed_entropy(mean, log_std, u))
     info = {"pg_loss": pg, "entropy": ent, "approx_kl": jnp.mean((ratio - 1) - log_ratio),
-            "clip_frac": jnp.mean((jnp.abs(ratio - 1) > clip_eps).astype(jnp.float32))}
+            "clip_frac": jnp.mean((jnp.abs(ratio - 1) > clip_eps).astype(jnp.float32)), **capped}
     return pg, ent, info
 
 

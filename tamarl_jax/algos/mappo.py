@@ -25,7 +25,8 @@ from tamarl_jax.algos.value_norm import ValueNorm
 def ppo_loss(params: dict, cfg: MAPPOConfig, actor: nets.Actor, critic: nets.Critic, vn: ValueNorm,
              mb: Batch, aux_loss=None) -> tuple[jax.Array, dict]:
     """Clipped PPO objective + clipped value loss (normalised units) - entropy bonus (+ aux)."""
-    pg, ent, info = policy_terms(actor, params["actor"], mb.obs, mb.u, mb.log_prob, mb.advantage, cfg.clip_eps)
+    pg, ent, info = policy_terms(actor, params["actor"], mb.obs, mb.u, mb.log_prob, mb.advantage, cfg.clip_eps,
+                                 dual_clip=cfg.dual_clip)
     v_total, v_info = value_loss(params, cfg, critic, vn, mb)
     total = pg + v_total - cfg.ent_coef * ent
     reg = jnp.zeros(())
