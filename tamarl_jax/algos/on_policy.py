@@ -61,6 +61,7 @@ from tamarl_jax.envs import api
 SCHEDULER_KEY = "scheduler"
 COST_CRITIC_KEY = "cost_critic"
 LEARN_FROM = ("proposal", "executed")
+RESIDUALS = ("none", "reach")
 # |a| bound of an executed action whose pre-squash value is stored (atanh(1 - 1e-3) = 3.8); the
 # entries beyond it are counted in the metric ``executed_saturated``
 EXEC_BOUND = 1.0 - 1e-3
@@ -113,7 +114,14 @@ class MAPPOConfig(CommonConfig):
     what the layer would let through. pretrain: the demonstration warm
     start (a YAML ``pretrain:`` section, ``algos.pretrain``). cost: the constraint of
     PPO-Lagrangian (a YAML ``cost:`` section, ``algos.cost``): a cost critic of its own and the
-    advantage (A_r - lambda A_c) / (1 + lambda) in every actor update.
+    advantage (A_r - lambda A_c) / (1 + lambda) in every actor update. dual_clip: c of dual-clip
+    PPO (Ye et al. 2020; 0 off, required with learn_from "executed"): a negative advantage's
+    objective is bounded below by c A, and the ratio is taken as min(r, c), which changes
+    neither loss nor gradient and keeps it finite. residual: "none" (the
+    policy's output is the action) or "reach" (a residual policy: the environment is sent
+    clip(reach(s) + residual_scale * a, -1, 1), with reach the scripted reach-table controller
+    of ``envs.scripted`` computed at every control step, before the safety layer; the policy
+    starts near the controller and learns corrections).
     """
 
     SECTION: ClassVar[str] = "mappo"
@@ -139,6 +147,9 @@ class MAPPOConfig(CommonConfig):
     ls_accept_ratio: float = 0.5
     learn_from: str = "proposal"
     intervention_coef: float = 0.0
+    residual: str = "none"
+    residual_scale: float = 0.3
+    dual_clip: float = 0.0
     pretrain: PT.PretrainConfig = PT.PretrainConfig()
     cost: C.CostConfig = C.CostConfig()
 
@@ -172,6 +183,17 @@ class MAPPOConfig(CommonConfig):
         need(is_num(self.intervention_coef) and 0 <= self.intervention_coef <= 100, "intervention_coef", "in [0, 100]")
         need(self.intervention_coef == 0 or active, "intervention_coef",
              "0 unless safety.mode is 'active' (no layer moves the action)")
+        need(is_num(self.dual_clip) and (self.dual_clip == 0 or 1 + self.clip_eps < self.dual_clip <= 100),
+             "dual_clip", f"0 (off) or in (1 + clip_eps, 100] = ({1 + self.clip_eps:g}, 100]")
+        need(self.learn_from == "proposal" or self.dual_clip > 0, "dual_clip",
+             "> 1 with learn_from 'executed' (the executed action's ratio is unbounded without it)")
+        need(self.residual in RESIDUALS, "residual", f"one of {list(RESIDUALS)}")
+        need(is_num(self.residual_scale) and 0 < self.residual_scale <= 2, "residual_scale", "in (0, 2]")
+        need(self.residual == "none" or not self.records_execution, "residual",
+             "'none' with learn_from 'executed' or an intervention regulariser (their executed action is not the "
+             "policy's output)")
+        need(self.residual == "none" or not self.pretrain.enabled, "residual",
+             "'none' with a warm start (the clone learns the action, not a residual)")
         need(isinstance(self.pretrain, PT.PretrainConfig), "pretrain", "a PretrainConfig")
         need(isinstance(self.cost, C.CostConfig), "cost", "a CostConfig")
         return self
@@ -344,6 +366,9 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
     plugin.check(cfg, n)
     if cfg.pretrain.aux_coef > 0 and not plugin.takes_aux:
         raise ConfigError(f"pretrain.aux_coef must be 0 with mappo.algo = {cfg.algo!r} (its actors train one by one)")
+    if (cfg.learn_from == "executed" or cfg.dual_clip > 0) and not plugin.regularises:
+        raise ConfigError(f"mappo.learn_from must be 'proposal' and mappo.dual_clip 0 with mappo.algo = {cfg.algo!r} "
+                          "(its update has neither)")
     if cfg.intervention_coef > 0 and not plugin.regularises:
         raise ConfigError(f"mappo.intervention_coef must be 0 with mappo.algo = {cfg.algo!r} (its update has no "
                           "intervention regulariser)")
@@ -356,7 +381,8 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
     tx = optimizer(cfg, n_minibatches)
     envs = EnvBatch(env, cfg.num_envs, cfg.reset_pool, cfg.safety)
     topo_cfg, control_steps = envs.topo_cfg, envs.control_steps
-    execute = envs.executor(hooks.action_filter)
+    residual = _residual(cfg, env)
+    execute = envs.executor(_compose(None if residual is None else jax.vmap(residual), hooks.action_filter))
     sched = Scheduler(env, cfg.scheduler) if cfg.scheduler.learned else None
     demos_from = _demonstrator(cfg, env, policy) if cfg.pretrain.enabled else None
     if sched is not None and cfg.rollout_len % control_steps:
@@ -557,7 +583,29 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
 
     return Trainer(config=cfg, env=env, init=init, train_chunk=train_chunk, train=train, act=act, collect=collect,
                    advantages=advantages, schedule=None if sched is None else schedule,
-                   schedule_init=None if sched is None else sched.with_carry, hold=cfg.action_repeat)
+                   schedule_init=None if sched is None else sched.with_carry, hold=cfg.action_repeat,
+                   action_filter=residual)
+
+
+def _residual(cfg: MAPPOConfig, env):
+    """filter(actions (N, A), brax state) -> clip(reach(s) + residual_scale * actions, -1, 1): the
+    residual policy's action on the scripted reach controller (computed at every control step),
+    or None without ``residual``."""
+    if cfg.residual == "none":
+        return None
+    from tamarl_jax.envs.scripted import reach_policy
+
+    if getattr(env, "reach", None) is None:
+        raise ConfigError("mappo.residual must be 'none' for an environment without the arms' reach table")
+    base = reach_policy(env)
+    return lambda act, s: jnp.clip(base(s.pipeline_state) + cfg.residual_scale * act, -1.0, 1.0)
+
+
+def _compose(first, second):
+    """The action filter ``second`` after ``first`` (either may be None)."""
+    if first is None or second is None:
+        return first or second
+    return lambda act, s: second(first(act, s), s)
 
 
 def _demonstrator(cfg: MAPPOConfig, env, policy):
@@ -603,9 +651,10 @@ def _demonstrator(cfg: MAPPOConfig, env, policy):
         bad = ~jnp.isfinite(reward)
         ret, valid = PT.returns(jnp.where(bad, 0.0, reward), done, gamma)
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
-        demos = PT.Demos(obs=flat(obs), global_state=flat(gs), action=flat(act), ret=flat(ret), valid=flat(valid),
+        target, at_bound = PT.bounded_targets(flat(act))
+        demos = PT.Demos(obs=flat(obs), global_state=flat(gs), action=target, ret=flat(ret), valid=flat(valid),
                          weight=jnp.ones(valid.size, jnp.float32))
-        info = {"episodes": jnp.sum(done), "completion": jnp.sum(comp) / jnp.maximum(jnp.sum(done), 1.0),
+        info = {"episodes": jnp.sum(done), "targets_at_bound": at_bound, "completion": jnp.sum(comp) / jnp.maximum(jnp.sum(done), 1.0),
                 "nonfinite_rewards": jnp.sum(bad), "reset_pool_reused": jnp.sum(jnp.maximum(pool_index - 4, 0))}
         return demos, info
 
@@ -630,7 +679,7 @@ def _warm_start(cfg: MAPPOConfig, record, policy, values, params: dict, vn, key)
     params, bc = PT.clone(policy, values, params, vn, buf, pcfg, cfg.max_grad_norm, jax.random.fold_in(k_rounds, 0))
     info = {"pretrain_episodes": info0["episodes"], "pretrain_demo_completion": info0["completion"],
             "pretrain_nonfinite_rewards": info0["nonfinite_rewards"],
-            "pretrain_reset_pool_reused": info0["reset_pool_reused"],
+            "pretrain_reset_pool_reused": info0["reset_pool_reused"], "pretrain_targets_at_bound": info0["targets_at_bound"],
             "pretrain_value_loss_start": bc["pretrain_value_loss_start"]}
 
     def one_round(carry, r):

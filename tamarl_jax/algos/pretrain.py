@@ -14,7 +14,9 @@ target is the action executed on average over the held steps (behind the backup 
 retracted pose where a pair is at risk).
 
 Cloning minimises the mean squared error between the policy's mean action tanh(mu(o)) and the
-demonstrated action, summed over the action's entries (the log standard deviation keeps its
+demonstrated action (clipped to |a| <= 0.99, the open box the policy's actions lie in: a target
+on the edge, such as the backup pose's extension -1, would drive the pre-squash mean without
+bound and make the clone's likelihood needlessly sharp), summed over the action's entries (the log standard deviation keeps its
 initial value, so RL starts from the config's exploration noise). The critic regresses the
 demonstrator's discounted returns (the config's discount, eq. 28's where dynamic), over the
 transitions whose episode ends within the recording (the window end is terminal). Both train
@@ -37,6 +39,10 @@ from tamarl_jax.algos.losses import minibatch_epochs, weighted_mean
 from tamarl_jax.checks import Checker, is_int, is_num
 
 DEMONSTRATORS = ("none", "reach", "shape_check")
+# |a| bound of the cloning targets: the policy's actions lie in the open box (-1, 1), and a
+# target on its edge (the backup pose's extension -1) would drive the pre-squash mean without
+# bound; the share of target entries beyond it is reported (``pretrain_targets_at_bound``)
+TARGET_BOUND = 0.99
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +149,12 @@ def returns(reward: jax.Array, done: jax.Array, gamma: jax.Array) -> tuple[jax.A
 
 def _normalised_obs(params: dict, obs: jax.Array) -> jax.Array:
     return normalise_inputs(params, obs)[0]
+
+
+def bounded_targets(action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(the cloning targets, clipped to |a| <= TARGET_BOUND; the share of entries that were
+    beyond it)."""
+    return jnp.clip(action, -TARGET_BOUND, TARGET_BOUND), jnp.mean((jnp.abs(action) > TARGET_BOUND).astype(jnp.float32))
 
 
 def bc_error(policy: Callable, actor_params, obs: jax.Array, action: jax.Array, weight=None) -> jax.Array:
