@@ -58,7 +58,8 @@ def record(directory: str, n_episodes: int, seed_index: int, layer: bool, eval_s
     layouts = eval_layouts(env, n_episodes, seed)
     ep_keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
     safety = mcfg.safety if layer and mcfg.safety.mode == "active" else None
-    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, safety, _schedule(trainer), trainer.hold)
+    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, safety, _schedule(trainer), trainer.hold,
+                          trainer.action_filter)
 
     def one(layout, key):
         metrics, ps = episode((params, jnp.bool_(False)), layout, key)

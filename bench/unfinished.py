@@ -53,7 +53,8 @@ def record(directory: str, n_episodes: int, seed_index: int):
     trainer, env = b.trainer, b.trainer.env
     layouts = eval_layouts(env, n_episodes, rcfg.eval_seed)
     ep_keys = jax.random.split(jax.random.PRNGKey(rcfg.eval_seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, None, None, trainer.hold)
+    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, None, None, trainer.hold,
+                          trainer.action_filter)
 
     def one(layout, key):
         metrics, ps = episode((params, jnp.bool_(False)), layout, key)

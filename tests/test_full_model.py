@@ -37,7 +37,7 @@ def test_executed_action_likelihood(learn_from):
     behaviour policy's density there; arm 1 (untouched) keeps its sample. With 'proposal' (the
     mirror image) arm 0 keeps its own sample, not the executed action."""
     mcfg, _ = load_config(TINY, overrides=["safety.mode=active", "safety.constraint=none",
-                                           f"mappo.learn_from={learn_from}", "mappo.num_envs=2",
+                                           f"mappo.learn_from={learn_from}", "mappo.num_envs=2", "mappo.dual_clip=3.0",
                                            "mappo.rollout_len=4", "mappo.minibatch_size=16"])
     tr = on_policy.make_train(mcfg, PPO, hooks=on_policy.Hooks(action_filter=_fixed_arm0))
     ts = tr.init(jax.random.PRNGKey(0))
@@ -114,3 +114,43 @@ def test_full_model_starts_from_the_clone_and_resumes_exactly(full_tiny, tmp_pat
     sa = ckpt.restore(str(tmp_path / "a" / "checkpoints"), shape)[0]
     sb = ckpt.restore(str(tmp_path / "b" / "checkpoints"), shape)[0]
     assert_trees_equal(sa, sb)
+
+
+def test_residual_policy_acts_on_the_reach_controller():
+    """With residual 'reach' the environment is sent clip(reach(s) + scale * a, -1, 1) at every
+    control step, in the training rollout and in the evaluation alike: a zero policy output
+    sends reach's own action, and a constant one shifts it by scale * a (clipped to the box)."""
+    from tamarl_jax.envs.scripted import reach_policy
+    from tamarl_jax.train.evaluate import _episode_fn
+
+    mcfg, _ = load_config(TINY, overrides=["mappo.residual=reach", "mappo.residual_scale=0.5", "mappo.num_envs=2",
+                                           "mappo.rollout_len=4", "mappo.minibatch_size=16"])
+    tr = on_policy.make_train(mcfg, PPO)
+    s = tr.env.reset(jax.random.PRNGKey(3))
+    base = reach_policy(tr.env)(s.pipeline_state)
+    zero = jnp.zeros_like(base)
+    np.testing.assert_allclose(tr.action_filter(zero, s), base, atol=1e-6)
+    shift = jnp.full_like(base, 0.4)
+    np.testing.assert_allclose(tr.action_filter(shift, s), np.clip(np.asarray(base) + 0.2, -1, 1), atol=1e-6)
+    # the evaluation sends the same: one episode of a policy that always outputs 0 is reach's episode
+    from tamarl_jax.envs import eval_layouts
+
+    layouts = eval_layouts(tr.env, 1, 0)
+    keys = jax.random.split(jax.random.PRNGKey(1), 1)
+    one = lambda l, k, f: _episode_fn(tr.env, f, layouts, keys, hold=1, action_filter=tr.action_filter)(None, l, k)
+    res = jax.jit(lambda: one(jax.tree.map(lambda x: x[0], layouts), keys[0], lambda _, st: jnp.zeros_like(base)))()
+    ref = jax.jit(lambda: _episode_fn(tr.env, lambda _, st: reach_policy(tr.env)(st.pipeline_state), layouts, keys,
+                                      hold=1)(None, jax.tree.map(lambda x: x[0], layouts), keys[0]))()
+    assert float(res[0]["completion_rate"]) == float(ref[0]["completion_rate"])
+    np.testing.assert_allclose(res[1].rod.x, ref[1].rod.x, atol=1e-5)
+
+
+@pytest.mark.parametrize("fields,name", [({"residual": "scripted"}, "residual"), ({"residual_scale": 0.0}, "residual_scale"),
+                                         ({"residual": "reach", "pretrain": PT.PretrainConfig(demonstrator="reach")},
+                                          "residual")])
+def test_residual_fields_are_validated(fields, name):
+    from tamarl_jax.algos.on_policy import MAPPOConfig
+    from tamarl_jax.checks import ConfigError
+
+    with pytest.raises(ConfigError, match=rf"mappo\.{name} must be"):
+        MAPPOConfig(**fields).validate()

@@ -112,7 +112,10 @@ class Trainer:
     traj, final env state) -> (GAE advantages, returns) (T, E, N) for the on-policy family, None
     otherwise. schedule(params, brax state, key, deterministic) -> state: the learned scheduler's
     decision on one environment (a no-op off decision points), None with the greedy rule;
-    schedule_init(state) -> state with the scheduler's initial carry.
+    schedule_init(state) -> state with the scheduler's initial carry. action_filter(actions (N,
+    A), brax state of one environment) -> the actions the environment is sent (before the safety
+    layer), for a policy whose output is not the action itself (a residual on a scripted
+    controller), None otherwise; the evaluation applies it as the training rollout does.
     """
 
     config: Any
@@ -126,6 +129,7 @@ class Trainer:
     schedule: Optional[Callable] = None
     schedule_init: Optional[Callable] = None
     hold: int = 1
+    action_filter: Optional[Callable] = None
 
 
 # ---- input normalisation: running moments of the observations and the global state

@@ -26,16 +26,20 @@ def term_weights(env) -> dict:
 SAFETY_SUMS = ("safety_moved", "safety_correction", "safety_agent_steps", "safety_qp_fallbacks", "safety_backup")
 
 
-def _episode_parts(env, act, safety=None, schedule=None, hold: int = 1):
+def _episode_parts(env, act, safety=None, schedule=None, hold: int = 1, action_filter=None):
     """(start(params, layout, key) -> carry, step(params, carry) -> (carry, pipeline states of
     the ``hold`` control steps)) of one evaluation episode, the pieces of ``_episode_fn``'s
     episode; the carry's second element is the metrics dict that the episode returns. A step is
     one decision of the policy: its proposal held for ``hold`` control steps and executed
     through the training rollout's own path (``rollout.held_step``, ``rollout.make_executor``:
-    the safety layer acts at every control step)."""
+    the safety layer acts at every control step, after ``action_filter`` (the trainer's, for a
+    residual policy) where given)."""
     weights = term_weights(env)
     layer_on = safety is not None and safety.enabled
-    execute = make_executor(env, safety) if layer_on else (lambda a, _: (a, None))
+    if layer_on:
+        execute = make_executor(env, safety, action_filter)
+    else:
+        execute = (lambda a, _: (a, None)) if action_filter is None else (lambda a, st: (action_filter(a, st), None))
     no_discount = lambda st: jnp.ones(st.done.shape, jnp.float32)
 
     def start(params, layout, key):
@@ -76,7 +80,7 @@ def _episode_parts(env, act, safety=None, schedule=None, hold: int = 1):
     return start, step
 
 
-def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int = 1):
+def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int = 1, action_filter=None):
     """episode(params, layout, key) -> (final metrics, stacked pipeline states) with actions
     ``act(params, brax_state)`` taken at every ``hold``-th control step and held in between (a
     policy trained with ``action_repeat`` = hold; the held proposal goes through the safety
@@ -88,8 +92,9 @@ def _episode_fn(env, act, layouts, keys, safety=None, schedule=None, hold: int =
     would have been in monitor mode), ``safety_correction`` (sum of the per-arm correction
     norms) and ``safety_agent_steps`` (arm-steps) and ``safety_qp_fallbacks`` (steps whose QP
     failed and the one-constraint projection stood in) and ``safety_backup`` (arm-steps under the
-    backup action), each summed up to the step where the episode ended."""
-    start, step = _episode_parts(env, act, safety, schedule, hold)
+    backup action), each summed up to the step where the episode ended. ``action_filter``: the
+    trainer's (a residual policy's), applied at every control step before the layer."""
+    start, step = _episode_parts(env, act, safety, schedule, hold, action_filter)
 
     def episode(params, layout, key):
         carry, traj = jax.lax.scan(lambda c, _: step(params, c), start(params, layout, key), None,
@@ -151,7 +156,7 @@ def make_evaluator(trainer, n_episodes: int, seed: int):
     layouts = eval_layouts(env, n_episodes, seed)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
     start, step = _episode_parts(env, _policy(trainer), trainer.config.safety.for_evaluation(),
-                                 _schedule(trainer), trainer.hold)
+                                 _schedule(trainer), trainer.hold, trainer.action_filter)
 
     # the two policies as 2 n episodes of one vmap (flag per episode)
     layouts2 = jax.tree.map(lambda x: jnp.concatenate([x, x]), layouts)
