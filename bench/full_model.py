@@ -24,7 +24,8 @@ import jax
 from bench.common import hardware, write_json
 from tamarl_jax.train import build, load_config
 
-SHIELD = ["safety.mode=active", "safety.constraint=none", "safety.backup_tau=0.4", "mappo.learn_from=executed"]
+SHIELD = ["safety.mode=active", "safety.constraint=none", "safety.backup_tau=0.4", "mappo.learn_from=executed",
+          "mappo.dual_clip=3.0"]
 COST = ["cost.kind=entangle", "cost.budget=0.05"]
 WARM = ["pretrain.demonstrator=reach", "pretrain.backup_tau=0.4", "pretrain.decisions=80"]
 DAPG = WARM + ["pretrain.aux_coef=1.0", "pretrain.aux_batch=256"]

@@ -16,9 +16,9 @@
 #   bench/gpu_suite.sh ablate  the three single-switch ablations (MAPPO plus S_topo / the topological reward /
 #                              the eq. 28 discount) side by side on one GPU, up to STEPS env steps per seed or
 #                              BUDGET s each (three processes share the GPU, so the budget may stop them first)
-#   bench/gpu_suite.sh full    the full TA model on medium (configs/train_medium_full_gpu.yaml), the same with the greedy
-#                              scheduler, and MAPPO (train_medium_gpu.yaml), side by side on one GPU for BUDGET s each
-#                              (compare them at the evaluations all reached: the same env steps per update)
+#   bench/gpu_suite.sh full    the full TA model on medium (configs/train_medium_full_gpu.yaml), the residual TA-MAPPO
+#                              behind the backup stage on medium and on complex, side by side on one GPU for BUDGET s
+#                              each (compare with MAPPO's medium curve of `long` at the same env steps per update)
 #   bench/gpu_suite.sh sweep   learning per env step of variants of the CPU main job's config (2 seeds x 64 envs,
 #                              STEPS env steps per seed each, default about what the CPU trains in its 8 minutes
 #                              on a fast day; bench/sweep.py, BUDGET s in all)
@@ -154,26 +154,30 @@ long | ablate)
   trap - EXIT INT TERM
   ;;
 full)
-  # the full TA model on medium, the same with the greedy scheduler, and MAPPO, side by side on one GPU
+  # medium: the full TA model (configs/train_medium_full_gpu.yaml) and the residual TA-MAPPO behind the backup
+  # stage (train_medium_gpu.yaml + RESIDUAL); complex: the residual TA-MAPPO (train_complex_gpu.yaml + RESIDUAL);
+  # side by side on one GPU for BUDGET s each. MAPPO's medium curve at the same env steps per update: `long`/`claim`.
   STEPS=${STEPS:-9830400}; BUDGET=${BUDGET:-500}
+  RESIDUAL="mappo.residual=reach safety.mode=active safety.constraint=none safety.backup_tau=0.4 safety.eval_monitor=false"
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.30
   pids=""
   trap 'kill $pids 2>/dev/null' EXIT INT TERM
   "$PY" -m tamarl_jax.cli train --config medium_full_gpu --steps "$STEPS" --time-budget "$BUDGET" --no-progress \
     --out /tmp/full > /tmp/full.log 2>&1 &
   pids="$pids $!"
-  "$PY" -m tamarl_jax.cli train --config medium_full_gpu --steps "$STEPS" --time-budget "$BUDGET" --no-progress \
-    --out /tmp/full_greedy scheduler.mode=greedy > /tmp/full_greedy.log 2>&1 &
+  "$PY" -m tamarl_jax.cli train --config medium_gpu --steps "$STEPS" --time-budget "$BUDGET" --no-progress \
+    --out /tmp/residual $RESIDUAL > /tmp/residual.log 2>&1 &
   pids="$pids $!"
-  "$PY" -m tamarl_jax.cli train --config medium_gpu --algo mappo --steps "$STEPS" --time-budget "$BUDGET" --no-progress \
-    --out /tmp/mappo > /tmp/mappo.log 2>&1 &
+  "$PY" -m tamarl_jax.cli train --config complex_gpu --steps "$STEPS" --time-budget "$BUDGET" --no-progress \
+    --out /tmp/complex_residual $RESIDUAL > /tmp/complex_residual.log 2>&1 &
   pids="$pids $!"
   set -- $pids
-  for name in full full_greedy mappo; do
+  for name in full residual complex_residual; do
     wait "$1" || echo "$name failed (rc $?), see $OUT/$name.log"
     shift
-    grep -E "^warm|^training|^update [0-9]+00/|eval:|^final|^  [a-zC]|^stopping" "/tmp/$name.log" | tail -20 | cut -c1-300
-    for f in metrics.csv evals.csv results.json; do cp "/tmp/$name/$f" "$OUT/${name}_$f" 2>/dev/null; done
+    echo "== $name"
+    grep -E "^warm|^training|^update [0-9]+00/|eval:|^final|^  [a-zC]|^stopping" "/tmp/$name.log" | tail -40 | cut -c1-300
+    for f in evals.csv results.json; do cp "/tmp/$name/$f" "$OUT/${name}_$f" 2>/dev/null; done
   done
   trap - EXIT INT TERM
   ;;

@@ -20,6 +20,7 @@ mappo:
   risk_head_coef: 0.02
   dynamic_concurrency: true
   learn_from: executed
+  dual_clip: 3.0
   intervention_coef: 0.1
 safety: {mode: active, constraint: none, backup_tau: 0.4, eval_monitor: false}
 scheduler: {mode: learned}

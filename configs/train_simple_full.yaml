@@ -5,7 +5,8 @@
 #   risk_head_coef 0.02: the topology-risk head, the on-policy counterpart of the dual pool (0: off);
 #   safety active, backup stage at |Lk| 0.4: the safety replacement in training and evaluation
 #     (safety.mode=off);
-#   learn_from executed: the policy learns the executed action's likelihood (proposal: the sample's);
+#   learn_from executed: the policy learns the executed action's likelihood (proposal: the sample's),
+#     with dual-clip PPO (dual_clip 3) bounding its ratio;
 #   intervention_coef 0.1: the intervention regulariser (0: off);
 #   scheduler learned: the hierarchical control's LSTM scheduler (scheduler.mode=greedy);
 #   dynamic_concurrency true: eq. 27's cap on busy arms (false: off);
@@ -28,6 +29,7 @@ mappo:
   risk_head_coef: 0.02
   dynamic_concurrency: true
   learn_from: executed
+  dual_clip: 3.0
   intervention_coef: 0.1
 safety: {mode: active, constraint: none, backup_tau: 0.4, eval_monitor: false}
 scheduler: {mode: learned}
