@@ -7,7 +7,7 @@ import os
 import pytest
 
 from tamarl_jax.checks import ConfigError, suggest
-from tamarl_jax.train.config import apply_overrides, load_config, parse_override
+from tamarl_jax.train.config import apply_overrides, from_dict, load_config, parse_override
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = os.path.join(ROOT, "configs", "train_tiny.yaml")
@@ -64,3 +64,13 @@ def test_a_bad_override_is_one_line_naming_the_field(override, message):
 def test_the_suggestion_is_the_nearest_name_or_nothing():
     assert suggest("num_env", ["num_envs", "num_updates"]) == " (did you mean 'num_envs'?)"
     assert suggest("zzz", ["num_envs", "num_updates"]) == ""
+
+
+def test_yaml_boolean_words_stay_words():
+    """YAML 1.1 reads off / on / yes / no as booleans: an override keeps them as the word
+    (safety.mode=off selects the mode), and a flag given such a word is refused by its check."""
+    assert parse_override("safety.mode=off") == (["safety", "mode"], "off")
+    assert parse_override("run.gif=false") == (["run", "gif"], False)
+    assert from_dict({}, overrides=["safety.mode=off"])[0].safety.mode == "off"
+    with pytest.raises(ConfigError, match=r"run\.gif must be true or false, got 'no'"):
+        from_dict({}, overrides=["run.gif=no"])

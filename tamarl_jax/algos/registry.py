@@ -20,6 +20,10 @@ COMMON_METRIC_KEYS = ("update", "env_steps", "episodes", "episode_return", "epis
 # the PPO update's metrics (algos.mappo)
 PPO_METRIC_KEYS = ("loss", "pg_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "grad_norm", "log_std",
                    "risk_head_loss")
+# the on-policy family's metrics of the safety layer, the cost and the warm start in learning
+# (algos.on_policy; each logged where its feature is on)
+SIGNAL_METRIC_KEYS = ("executed_moved", "executed_saturated", "intervention_loss", "ratio_capped", "cost_episode",
+                      "lagrange_multiplier", "cost_value_loss", "dapg_weight")
 # HAPPO / HATRPO's own metrics (algos.happo): the critic's loss, the mean M-factor and ratio, and
 # HATRPO's line-search outcome
 TRUST_REGION_METRIC_KEYS = ("critic_loss", "factor_mean", "ratio_mean", "accepted", "kl", "surrogate_gain",
@@ -63,12 +67,14 @@ def _ta(on: bool, extra: tuple = ()) -> dict:
 
 
 _ROWS = [
-    Algorithm("mappo", on_policy.MAPPOConfig, _on_policy(mappo.PPO), _ta(False), PPO_METRIC_KEYS, multi_device=True),
-    Algorithm("ta_mappo", on_policy.MAPPOConfig, _on_policy(mappo.PPO), _ta(True), PPO_METRIC_KEYS, multi_device=True),
+    Algorithm("mappo", on_policy.MAPPOConfig, _on_policy(mappo.PPO), _ta(False), PPO_METRIC_KEYS + SIGNAL_METRIC_KEYS,
+              multi_device=True),
+    Algorithm("ta_mappo", on_policy.MAPPOConfig, _on_policy(mappo.PPO), _ta(True), PPO_METRIC_KEYS + SIGNAL_METRIC_KEYS,
+              multi_device=True),
     Algorithm("happo", on_policy.MAPPOConfig, _on_policy(happo.HAPPO), _ta(False),
-              PPO_METRIC_KEYS + TRUST_REGION_METRIC_KEYS, trust_region=True),
+              PPO_METRIC_KEYS + TRUST_REGION_METRIC_KEYS + SIGNAL_METRIC_KEYS, trust_region=True),
     Algorithm("hatrpo", on_policy.MAPPOConfig, _on_policy(happo.HATRPO), _ta(False),
-              PPO_METRIC_KEYS + TRUST_REGION_METRIC_KEYS, trust_region=True),
+              PPO_METRIC_KEYS + TRUST_REGION_METRIC_KEYS + SIGNAL_METRIC_KEYS, trust_region=True),
 ]
 for _family in (maddpg, masac, qddpg, maac, facmac):
     _name = _family.__name__.rsplit(".", 1)[-1]

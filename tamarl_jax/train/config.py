@@ -124,6 +124,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as e:
         raise ConfigError(f"override {text!r}: the value is not valid YAML ({str(e).splitlines()[0]})") from None
+    if isinstance(value, bool) and raw.strip().lower() not in ("true", "false"):
+        value = raw.strip()  # YAML 1.1 reads off / on / yes / no as booleans; a word was meant (safety.mode=off)
     if isinstance(value, str):
         try:  # YAML 1.1 reads 1e-3 (no dot) as a string; a number was meant (nan / inf are refused by the checks)
             value = float(value)
