@@ -1,5 +1,6 @@
 """What the full TA model's additions cost the training program: env steps per second of the
-main job's config with the safety layer's backup stage in the loop (``--shield``), the cost
+main job's config (without its residual policy and its layer) with the safety layer's backup
+stage in the loop and the executed action's likelihood (``shield``), the cost
 critic and Lagrange multiplier (``cost``), the warm start's DAPG term (``dapg``), and all of
 them, each against the plain config, measured side by side in one process (same chunk of
 updates, same seeds and envs; one warm-up call, then ``--repeats`` timed calls, the median).
@@ -24,6 +25,8 @@ import jax
 from bench.common import hardware, write_json
 from tamarl_jax.train import build, load_config
 
+# the main job's config without its residual policy and its layer: the base every variant adds to
+BASE = ["mappo.residual=none", "safety.mode=off"]
 SHIELD = ["safety.mode=active", "safety.constraint=none", "safety.backup_tau=0.4", "mappo.learn_from=executed",
           "mappo.dual_clip=3.0"]
 COST = ["cost.kind=entangle", "cost.budget=0.05"]
@@ -34,7 +37,7 @@ VARIANTS = {"plain": [], "shield": SHIELD, "cost": COST, "warm start": WARM, "da
 
 
 def measure(config: str, overrides: list[str], updates: int, repeats: int) -> dict:
-    mcfg, rcfg = load_config(config, overrides=overrides + [f"mappo.num_updates={updates}"])
+    mcfg, rcfg = load_config(config, overrides=BASE + overrides + [f"mappo.num_updates={updates}"])
     keys = jax.random.split(jax.random.PRNGKey(0), rcfg.seeds)
     b = build(mcfg)
     sh = b.shardings(keys, 1)

@@ -14,8 +14,7 @@ rises) takes the pair of largest |Lk| at that step and sorts each of its two arm
 
 The pair's phase is the two arms' phases, sorted ("approach+idle"). The summary counts events
 per arm phase and per pair phase, and the JSON (``--out``) holds one record per event: episode,
-control step, pair, |Lk|, the phases, and the tip speeds. It also reports the policy's action
-saturation over the episodes: the share of action entries with |tanh(mu)| above 0.99.
+control step, pair, |Lk|, the phases, and the tip speeds.
 tests/test_tangles.py checks the sorting on constructed episodes.
 
     python bench/tangles.py --checkpoint RUN --episodes 64 [--seed-index 0] [--layer] [--out tangles.json]
@@ -42,7 +41,6 @@ from tamarl_jax.train.programs import host  # noqa: E402
 from tamarl_jax.train.runner import restore_run  # noqa: E402
 
 PHASES = ("approach", "holding", "released", "idle")
-SATURATED = 0.99
 
 
 def record(directory: str, n_episodes: int, seed_index: int, layer: bool, eval_seed=None):
@@ -97,12 +95,6 @@ def events(env, metrics, steps, window: int) -> list[dict]:
                         "phases": phases, "pair_phase": "+".join(sorted(phases)),
                         "tip_speed_mm_s": [float(speed[j]), float(speed[k])]})
     return out
-
-
-def saturation(trainer, params, obs_like) -> float:
-    """Share of action entries with |tanh(mu)| > SATURATED on observations (..., N, O)."""
-    a = trainer.act(params, obs_like)
-    return float(jnp.mean((jnp.abs(a) > SATURATED).astype(jnp.float32)))
 
 
 def summarise(recs: list[dict]) -> dict:

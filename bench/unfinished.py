@@ -16,7 +16,7 @@ lies nearer another arm's mount than the arm's own (a neighbour-sector target), 
 JSON (``--out``). docs/training.md quotes it for the one-hour policy; tests/test_unfinished.py
 checks the sorting on constructed episodes.
 
-    python bench/unfinished.py --checkpoint RUN --episodes 64 [--seed-index 0] [--out unfinished.json]
+    python bench/unfinished.py --checkpoint RUN --episodes 64 [--seed-index 0] [--layer] [--out unfinished.json]
 """
 
 from __future__ import annotations
@@ -42,18 +42,19 @@ WORKING_SHARE = 0.1  # share of the last steps with the tip held within toleranc
 NEAR_TOLERANCES = 2.0  # a tip within this many tolerances of its target at the end is "near"
 
 
-def record(directory: str, n_episodes: int, seed_index: int):
+def record(directory: str, n_episodes: int, seed_index: int, layer: bool = False):
     """(env, layouts, final metrics, per-step records, the checkpoint's update) of seed
     ``seed_index``'s deterministic policy from the last checkpoint in ``directory`` on its
     ``n_episodes`` evaluation layouts, all as numpy arrays with the episode axis first."""
-    _, step, _, rcfg, b, state = restore_run(directory)
+    _, step, mcfg, rcfg, b, state = restore_run(directory)
     if not 0 <= seed_index < rcfg.seeds:
         raise SystemExit(f"--seed-index must be in [0, {rcfg.seeds - 1}] for this run, got {seed_index}")
     params = jax.tree.map(lambda x: x[seed_index], shd.on_one_device(state.params))
     trainer, env = b.trainer, b.trainer.env
     layouts = eval_layouts(env, n_episodes, rcfg.eval_seed)
     ep_keys = jax.random.split(jax.random.PRNGKey(rcfg.eval_seed + 1), n_episodes)
-    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, None, None, trainer.hold,
+    safety = mcfg.safety if layer and mcfg.safety.mode == "active" else None
+    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, safety, None, trainer.hold,
                           trainer.action_filter)
 
     def one(layout, key):
@@ -107,11 +108,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--episodes", type=int, default=64, help="evaluation layouts (the run's evaluation seed)")
     ap.add_argument("--seed-index", type=int, default=0, help="which of the run's seeds to evaluate")
     ap.add_argument("--last", type=int, default=80, help="control steps at the window's end that are examined")
+    ap.add_argument("--layer", action="store_true", help="evaluate behind the run's own (active) safety layer")
     ap.add_argument("--out", default=None, help="JSON file for the records and the summary")
     args = ap.parse_args(argv)
     if args.episodes < 1 or args.last < 1:
         raise SystemExit("--episodes and --last must be at least 1")
-    env, layouts, metrics, steps, step = record(args.checkpoint, args.episodes, args.seed_index)
+    env, layouts, metrics, steps, step = record(args.checkpoint, args.episodes, args.seed_index, args.layer)
     recs = classify(env, layouts, metrics, steps, args.last)
     stuck = [r for r in recs if r["kind"] in ("near", "far")]
     summary = {kind: sum(r["kind"] == kind for r in recs) for kind in ("waiting", "working", "near", "far")}

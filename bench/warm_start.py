@@ -29,7 +29,7 @@ from tamarl_jax.envs.scripted import reach_policy
 from tamarl_jax.train.config import load_config
 from tamarl_jax.train.evaluate import _episode_fn, _policy
 
-BASE = ["pretrain.demonstrator=reach", "pretrain.backup_tau=0.4", "pretrain.decisions=80", "safety.mode=active",
+BASE = ["mappo.residual=none", "pretrain.demonstrator=reach", "pretrain.backup_tau=0.4", "pretrain.decisions=80", "safety.mode=active",
         "safety.constraint=none", "safety.backup_tau=0.4"]
 
 
