@@ -3,6 +3,8 @@
 # lr 3e-4: the learning rate of the CPU configs.
 # init_log_std -1: the widest exploration that leaves the hold rule's work intact.
 # The discount stays per schedule step (MAPPOConfig's default), as in the medium GPU config.
+# residual reach, residual_scale 0.3: the policy corrects the scripted reach controller, behind
+# the safety layer's backup stage at |Lk| 0.4 in training and evaluation (as the CPU main job).
 # max_wall_s 900: stops after 15 minutes (compile included) or 3000 updates; --resume continues a
 # run cut short. bench/gpu_suite.sh complex runs it.
 algo: ta_mappo
@@ -17,6 +19,9 @@ mappo:
   lr: 3.0e-4
   init_log_std: -1.0
   hidden: [128, 128]
+  residual: reach
+  residual_scale: 0.3
+safety: {mode: active, constraint: none, backup_tau: 0.4, eval_monitor: false}
 run:
   seeds: 4
   chunk_updates: 10
