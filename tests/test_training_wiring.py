@@ -377,7 +377,7 @@ def test_batched_evaluation_equals_its_episodes_one_by_one(monkeypatch):
     act = lambda params, obs, key, deterministic: jnp.where(deterministic, params * obs,
                                                             jax.random.normal(key, obs.shape))
     trainer = SimpleNamespace(env=_LayoutStub(), config=SimpleNamespace(safety=SafetyConfig(eval_monitor=False)),
-                              act=act, schedule=None, hold=2)
+                              act=act, schedule=None, hold=2, action_filter=None)
     params_b = jnp.array([1.0, -3.0])
     det, sto, traj = ev.make_evaluator(trainer, n, 7)(params_b)
     episode = ev._episode_fn(trainer.env, ev._policy(trainer), None, None, hold=2)
