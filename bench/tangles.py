@@ -28,44 +28,23 @@ import os
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bench.common import hardware, write_json  # noqa: E402
-from tamarl_jax.envs.arms_env import eval_layouts  # noqa: E402
-from tamarl_jax.train import sharding as shd  # noqa: E402
-from tamarl_jax.train.evaluate import _episode_fn, _policy, _schedule  # noqa: E402
-from tamarl_jax.train.programs import host  # noqa: E402
-from tamarl_jax.train.runner import restore_run  # noqa: E402
+from bench.unfinished import record_episodes  # noqa: E402
 
 PHASES = ("approach", "holding", "released", "idle")
 
 
 def record(directory: str, n_episodes: int, seed_index: int, layer: bool, eval_seed=None):
-    """(env, final metrics, per-step records) of seed ``seed_index``'s deterministic policy from
-    the last checkpoint in ``directory`` on ``n_episodes`` evaluation layouts (of ``eval_seed``,
-    default the run's), as numpy arrays with the episode axis first."""
-    _, step, mcfg, rcfg, b, state = restore_run(directory)
-    if not 0 <= seed_index < rcfg.seeds:
-        raise SystemExit(f"--seed-index must be in [0, {rcfg.seeds - 1}] for this run, got {seed_index}")
-    params = jax.tree.map(lambda x: x[seed_index], shd.on_one_device(state.params))
-    trainer, env = b.trainer, b.trainer.env
-    seed = rcfg.eval_seed if eval_seed is None else eval_seed
-    layouts = eval_layouts(env, n_episodes, seed)
-    ep_keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
-    safety = mcfg.safety if layer and mcfg.safety.mode == "active" else None
-    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, safety, _schedule(trainer), trainer.hold,
-                          trainer.action_filter)
-
-    def one(layout, key):
-        metrics, ps = episode((params, jnp.bool_(False)), layout, key)
-        return metrics, dict(entangled=ps.topo.entangled, lk=ps.topo.lk, assignment=ps.tasks.assignment,
-                             held=ps.held, dist=ps.dist, tip_v=ps.rod.v[:, :, -1])
-
-    metrics, steps = jax.jit(jax.vmap(one))(layouts, ep_keys)
-    return env, host(metrics), host(steps)
+    """(env, final metrics, per-step records) of seed ``seed_index``'s deterministic policy
+    (``bench.unfinished.record_episodes``)."""
+    env, _, metrics, steps, _ = record_episodes(directory, n_episodes, seed_index, layer, lambda ps: dict(
+        entangled=ps.topo.entangled, lk=ps.topo.lk, assignment=ps.tasks.assignment, held=ps.held, dist=ps.dist,
+        tip_v=ps.rod.v[:, :, -1]), eval_seed)
+    return env, metrics, steps
 
 
 def arm_phase(assignment: np.ndarray, dist: np.ndarray, tol: float, t: int, arm: int, window: int) -> str:

@@ -33,7 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bench.common import hardware, write_json  # noqa: E402
 from tamarl_jax.envs.arms_env import eval_layouts  # noqa: E402
-from tamarl_jax.train.evaluate import _episode_fn, _policy  # noqa: E402
+from tamarl_jax.train.evaluate import _episode_fn, _policy, _schedule  # noqa: E402
 from tamarl_jax.train import sharding as shd  # noqa: E402
 from tamarl_jax.train.programs import host  # noqa: E402
 from tamarl_jax.train.runner import restore_run  # noqa: E402
@@ -42,28 +42,36 @@ WORKING_SHARE = 0.1  # share of the last steps with the tip held within toleranc
 NEAR_TOLERANCES = 2.0  # a tip within this many tolerances of its target at the end is "near"
 
 
-def record(directory: str, n_episodes: int, seed_index: int, layer: bool = False):
-    """(env, layouts, final metrics, per-step records, the checkpoint's update) of seed
-    ``seed_index``'s deterministic policy from the last checkpoint in ``directory`` on its
-    ``n_episodes`` evaluation layouts, all as numpy arrays with the episode axis first."""
+def record_episodes(directory: str, n_episodes: int, seed_index: int, layer: bool, fields, eval_seed=None):
+    """(env, layouts, final metrics, per-step records ``fields(pipeline states)``, the
+    checkpoint's update) of seed ``seed_index``'s deterministic policy from the last checkpoint in
+    ``directory`` on ``n_episodes`` evaluation layouts (of ``eval_seed``, default the run's),
+    behind the run's own active safety layer where ``layer``, all as numpy arrays with the episode
+    axis first. bench/tangles.py records its episodes with it too."""
     _, step, mcfg, rcfg, b, state = restore_run(directory)
     if not 0 <= seed_index < rcfg.seeds:
         raise SystemExit(f"--seed-index must be in [0, {rcfg.seeds - 1}] for this run, got {seed_index}")
     params = jax.tree.map(lambda x: x[seed_index], shd.on_one_device(state.params))
     trainer, env = b.trainer, b.trainer.env
-    layouts = eval_layouts(env, n_episodes, rcfg.eval_seed)
-    ep_keys = jax.random.split(jax.random.PRNGKey(rcfg.eval_seed + 1), n_episodes)
+    seed = rcfg.eval_seed if eval_seed is None else eval_seed
+    layouts = eval_layouts(env, n_episodes, seed)
+    ep_keys = jax.random.split(jax.random.PRNGKey(seed + 1), n_episodes)
     safety = mcfg.safety if layer and mcfg.safety.mode == "active" else None
-    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, safety, None, trainer.hold,
+    episode = _episode_fn(env, _policy(trainer), layouts, ep_keys, safety, _schedule(trainer), trainer.hold,
                           trainer.action_filter)
 
     def one(layout, key):
         metrics, ps = episode((params, jnp.bool_(False)), layout, key)
-        return metrics, dict(current=ps.tasks.current, assignment=ps.tasks.assignment, dist=ps.dist,
-                             x=ps.rod.x, v=ps.rod.v)
+        return metrics, fields(ps)
 
     metrics, steps = jax.jit(jax.vmap(one))(layouts, ep_keys)
     return env, host(layouts), host(metrics), host(steps), step
+
+
+def record(directory: str, n_episodes: int, seed_index: int, layer: bool = False):
+    """``record_episodes`` with the fields the sorting reads."""
+    return record_episodes(directory, n_episodes, seed_index, layer, lambda ps: dict(
+        current=ps.tasks.current, assignment=ps.tasks.assignment, dist=ps.dist, x=ps.rod.x, v=ps.rod.v))
 
 
 def classify(env, layouts, metrics, steps, last: int) -> list[dict]:

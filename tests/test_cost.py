@@ -119,36 +119,31 @@ def test_cost_critic_regresses_a_constructed_cost():
     """The cost critic's fit (``on_policy._fit_cost``) on a rollout whose cost return is a known
     function of the observation (here its first entry squared) drives the regression error
     far below the target's variance, and the multiplier moves by the measured J_c."""
-    from flax import struct
-
     from tamarl_jax.algos import networks as nets
     from tamarl_jax.algos.on_policy import COST_CRITIC_KEY, CostState, MAPPOConfig, _fit_cost
-
-    @struct.dataclass
-    class Traj:
-        obs: jax.Array
-        global_state: jax.Array
-        cost: jax.Array
 
     t, e, n, o, g = 8, 16, 2, 3, 4
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
     obs = jax.random.normal(k1, (t, e, n, o))
-    traj = Traj(obs=obs, global_state=jax.random.normal(k2, (t, e, g)), cost=jnp.full((t, e), 0.5))
+    gs = jnp.broadcast_to(jax.random.normal(k2, (t, e, g))[:, :, None], (t, e, n, g))
+    costs = jnp.full((t, e), 0.5)
     target = jnp.square(obs[..., 0])
+    flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
     cfg = MAPPOConfig(epochs=20, minibatch_size=32, cost=C.CostConfig(kind="entangle", critic_lr=3e-3,
                                                                       multiplier="dual", budget=0.0, lr=0.1))
     critic = nets.Critic(hidden=(32, 32))
     import optax
     tx = optax.adam(cfg.cost.critic_lr)
-    p = critic.init(jax.random.PRNGKey(1), traj.global_state[0, :1], obs[0, 0, :1])
+    p = critic.init(jax.random.PRNGKey(1), gs[0, 0, :1], obs[0, 0, :1])
     params = {COST_CRITIC_KEY: p}
     state = CostState(opt_state=tx.init(p), multiplier=C.Multiplier.init(cfg.cost))
-    fit = jax.jit(lambda prm, st, k: _fit_cost(cfg, critic, tx, prm, st, traj, target, k, 10))
+    fit = jax.jit(lambda prm, st, k: _fit_cost(cfg, critic, tx, prm, st, flat(obs), flat(gs), flat(target), costs, k,
+                                               10))
     errs = []
     for i in range(6):
         params, state, info = fit(params, state, jax.random.PRNGKey(10 + i))
         errs.append(float(info["cost_value_loss"]))
-    v = critic.apply(params[COST_CRITIC_KEY], jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, g)), obs)
+    v = critic.apply(params[COST_CRITIC_KEY], gs, obs)
     mse = float(jnp.mean(jnp.square(v - target)))
     assert mse < 0.1 * float(jnp.var(target)), (mse, errs)
     # J_c = 0.5 per transition of 1 control step x 10 steps = 5; lambda = 6 x 0.1 x 5 after 6 updates

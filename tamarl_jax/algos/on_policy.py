@@ -267,7 +267,9 @@ class Transition:
     With ``records_execution`` (learn_from executed or the regulariser), a_exec (E, N, A)
     the executed action averaged over the live held control steps and moved (E, N) the share
     of them at which it differed from the proposal; with a cost, cost (E,) the transition's cost
-    and cost_value (E, N) the cost critic's V_c(s_t); None otherwise.
+    and cost_value (E, N) the cost critic's V_c(s_t); with a residual policy, residual_clipped
+    (E,) the share of its summed action's entries outside the box at the first control step;
+    None otherwise.
     """
 
     obs: jax.Array
@@ -288,6 +290,7 @@ class Transition:
     moved: Any = None
     cost: Any = None
     cost_value: Any = None
+    residual_clipped: Any = None
 
 
 @struct.dataclass
@@ -381,7 +384,7 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
     tx = optimizer(cfg, n_minibatches)
     envs = EnvBatch(env, cfg.num_envs, cfg.reset_pool, cfg.safety)
     topo_cfg, control_steps = envs.topo_cfg, envs.control_steps
-    residual = _residual(cfg, env)
+    residual, residual_sum = _residual(cfg, env)
     execute = envs.executor(_compose(None if residual is None else jax.vmap(residual), hooks.action_filter))
     sched = Scheduler(env, cfg.scheduler) if cfg.scheduler.learned else None
     demos_from = _demonstrator(cfg, env, policy) if cfg.pretrain.enabled else None
@@ -389,21 +392,24 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
         raise ConfigError(f"mappo.rollout_len must be a multiple of schedule.control_steps = {control_steps} with the "
                           f"learned scheduler (its decisions fall on schedule-step boundaries), got {cfg.rollout_len}")
 
-    def raw_values(params, gs, obs):
-        """Normalised V (..., N) of each arm from the global state (..., G) and its observation (..., N, O)."""
+    def arm_values(module, name, params, gs, obs):
+        """V (..., N) of ``module`` (parameters ``params[name]``) for each arm from the global state
+        (..., G) and its observation (..., N, O)."""
         obs, gs = normalise_inputs(params, obs, gs)
         g = jnp.broadcast_to(gs[..., None, :], gs.shape[:-1] + (n, gs.shape[-1]))
-        out = critic.apply(params["critic"], g, obs)
+        out = module.apply(params[name], g, obs)
         return out[0] if isinstance(out, tuple) else out
+
+    def raw_values(params, gs, obs):
+        """The critic's normalised V (..., N) of each arm."""
+        return arm_values(critic, "critic", params, gs, obs)
 
     def values(params, vn, gs, obs):
         return vn.denormalize(raw_values(params, gs, obs))
 
     def cost_values(params, gs, obs):
-        """The cost critic's V_c (..., N) from the global state (..., G) and the observations (..., N, O)."""
-        obs, gs = normalise_inputs(params, obs, gs)
-        g = jnp.broadcast_to(gs[..., None, :], gs.shape[:-1] + (n, gs.shape[-1]))
-        return cost_critic.apply(params[COST_CRITIC_KEY], g, obs)
+        """The cost critic's V_c (..., N) of each arm."""
+        return arm_values(cost_critic, COST_CRITIC_KEY, params, gs, obs)
 
     def gs_norm(params):
         """The scheduler's input normalisation: the critic's global-state moments (identity without obs_norm)."""
@@ -465,7 +471,10 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
         s2, (final_gs, final_obs, next_status), pool_index, reward, gamma, sinfo, live, statuses = envs.step_held(
             s, act, pool, pool_index, cfg.action_repeat, recording(execute) if cfg.records_execution else execute,
             discount)
-        a_exec = moved = cost = cost_v = None
+        a_exec = moved = cost = cost_v = clipped = None
+        if residual_sum is not None:
+            # the share of the held residual sum's entries outside the box, at the transition's first step
+            clipped = jnp.mean(jnp.abs(jax.vmap(residual_sum)(act, s)) > 1.0, axis=(-2, -1)).astype(jnp.float32)
         if cfg.records_execution:
             sinfo, executed = sinfo
             a_exec = live_mean(executed, live)
@@ -489,7 +498,8 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
             s_rew = jnp.where(jnp.isfinite(s_rew), s_rew, 0.0)
         tr = Transition(obs=s.obs, global_state=gs, u=u, log_prob=logp, value=v, value_raw=v_raw, reward=reward,
                         done=s2.done, gamma=gamma, bootstrap=boot, status=status, next_status=next_status,
-                        sched=rec, sched_reward=s_rew, a_exec=a_exec, moved=moved, cost=cost, cost_value=cost_v)
+                        sched=rec, sched_reward=s_rew, a_exec=a_exec, moved=moved, cost=cost, cost_value=cost_v,
+                        residual_clipped=clipped)
         ep = step_record(s2, reward, bad, sinfo, sched is not None, live)
         return (params, vn, s2, key, pool, pool_index), (tr, ep)
 
@@ -530,6 +540,8 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
                       log_prob=flat(traj.log_prob), value_raw=flat(traj.value_raw), advantage=flat(adv),
                       target=flat(ret), status=flat(bt(traj.status)), next_status=flat(bt(traj.next_status)),
                       a_exec=flat(traj.a_exec) if rec else None, moved=flat(traj.moved) if rec else None)
+        if residual_sum is not None:
+            extra["residual_clipped"] = jnp.mean(traj.residual_clipped)
         if rec:
             extra["executed_moved"] = jnp.mean(traj.moved)
             extra["executed_saturated"] = jnp.mean(((traj.moved > 0)[..., None] & (jnp.abs(traj.a_exec) > EXEC_BOUND))
@@ -543,7 +555,8 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
         cost_state = ts.cost
         if cost_on:
             key, k_c = jax.random.split(key)
-            params, cost_state, c_info = _fit_cost(cfg, cost_critic, cost_tx, params, ts.cost, traj, ret_c, k_c,
+            params, cost_state, c_info = _fit_cost(cfg, cost_critic, cost_tx, params, ts.cost, batch.obs,
+                                                   batch.global_state, flat(ret_c), traj.cost, k_c,
                                                    env.max_episode_steps)
             extra.update(c_info)
         sched_state = ts.sched
@@ -588,17 +601,19 @@ def make_train(config: MAPPOConfig, plugin: ActorUpdate, env=None, hooks: Hooks 
 
 
 def _residual(cfg: MAPPOConfig, env):
-    """filter(actions (N, A), brax state) -> clip(reach(s) + residual_scale * actions, -1, 1): the
-    residual policy's action on the scripted reach controller (computed at every control step),
-    or None without ``residual``."""
+    """(filter, sum), or (None, None) without ``residual``: sum(actions (N, A), brax state) =
+    reach(s) + residual_scale * actions, the residual policy's action on the scripted reach
+    controller, and filter = sum clipped to the action box (computed at every control step; the
+    share of entries the clip moves is the metric ``residual_clipped``)."""
     if cfg.residual == "none":
-        return None
+        return None, None
     from tamarl_jax.envs.scripted import reach_policy
 
     if getattr(env, "reach", None) is None:
         raise ConfigError("mappo.residual must be 'none' for an environment without the arms' reach table")
     base = reach_policy(env)
-    return lambda act, s: jnp.clip(base(s.pipeline_state) + cfg.residual_scale * act, -1.0, 1.0)
+    total = lambda act, s: base(s.pipeline_state) + cfg.residual_scale * act
+    return (lambda act, s: jnp.clip(total(act, s), -1.0, 1.0)), total
 
 
 def _compose(first, second):
@@ -712,16 +727,13 @@ def _dapg(pcfg, policy, params, demos, update, key, user_aux):
     return (lambda p, mb: dapg(p, mb) + user_aux(p, mb)), weight
 
 
-def _fit_cost(cfg, cost_critic, cost_tx, params, cost_state: CostState, traj: Transition, ret_c, key,
+def _fit_cost(cfg, cost_critic, cost_tx, params, cost_state: CostState, obs, global_state, ret, costs, key,
               episode_steps: int):
-    """The cost critic's regression of the rollout's cost returns (the update's epochs and
-    minibatch size over its agent-transitions) and the multiplier's step on the measured J_c;
+    """The cost critic's regression of the rollout's cost returns ``ret`` (B,) on the update's
+    normalised agent-transitions ``obs`` (B, O) and ``global_state`` (B, G) (its epochs and
+    minibatch size), and the multiplier's step on J_c measured from the transition costs (T, E);
     returns (params, CostState, metrics)."""
-    t, e, n = ret_c.shape
-    gs = jnp.broadcast_to(traj.global_state[:, :, None], (t, e, n, traj.global_state.shape[-1]))
-    flat = lambda x: x.reshape((t * e * n,) + x.shape[3:])
-    obs, gs = normalise_inputs(params, traj.obs, gs)
-    data = {"gs": flat(gs), "obs": flat(obs), "ret": flat(ret_c)}
+    data = {"gs": global_state, "obs": obs, "ret": ret}
 
     def loss(p, mb):
         err = 0.5 * jnp.mean(jnp.square(cost_critic.apply(p, mb["gs"], mb["obs"]) - mb["ret"]))
@@ -729,7 +741,7 @@ def _fit_cost(cfg, cost_critic, cost_tx, params, cost_state: CostState, traj: Tr
 
     new, opt_state, info = minibatch_epochs(loss, cost_tx, params[COST_CRITIC_KEY], cost_state.opt_state, data, key,
                                             cfg.epochs, cfg.minibatch_size)
-    j_c = C.episode_cost(traj.cost, cfg.action_repeat, episode_steps)
+    j_c = C.episode_cost(costs, cfg.action_repeat, episode_steps)
     mult = C.update_multiplier(cfg.cost, cost_state.multiplier, j_c)
     metrics = {"cost_episode": j_c, "lagrange_multiplier": cost_state.multiplier.value,
                "cost_value_loss": jnp.mean(info["cost_value_loss"])}

@@ -23,7 +23,7 @@ PPO_METRIC_KEYS = ("loss", "pg_loss", "value_loss", "entropy", "approx_kl", "cli
 # the on-policy family's metrics of the safety layer, the cost and the warm start in learning
 # (algos.on_policy; each logged where its feature is on)
 SIGNAL_METRIC_KEYS = ("executed_moved", "executed_saturated", "intervention_loss", "ratio_capped", "cost_episode",
-                      "lagrange_multiplier", "cost_value_loss", "dapg_weight")
+                      "lagrange_multiplier", "cost_value_loss", "dapg_weight", "residual_clipped")
 # HAPPO / HATRPO's own metrics (algos.happo): the critic's loss, the mean M-factor and ratio, and
 # HATRPO's line-search outcome
 TRUST_REGION_METRIC_KEYS = ("critic_loss", "factor_mean", "ratio_mean", "accepted", "kl", "surrogate_gain",
