@@ -149,3 +149,69 @@ def test_cost_critic_regresses_a_constructed_cost():
     # J_c = 0.5 per transition of 1 control step x 10 steps = 5; lambda = 6 x 0.1 x 5 after 6 updates
     assert float(info["cost_episode"]) == pytest.approx(5.0)
     assert float(state.multiplier.value) == pytest.approx(6 * 0.1 * 5.0, rel=1e-5)
+
+
+# ---------------------------------------------------------------- the off-policy families' constraint
+
+def test_off_policy_cost_critic_regresses_a_constructed_cost():
+    """Q_c's TD step on terminal transitions (no bootstrap) regresses a known cost of the
+    global state: the loss falls to a small share of its start, and the TD target of a
+    non-terminal transition adds gamma times the target critic's value (by hand)."""
+    import optax
+
+    from tamarl_jax.algos import cost_q as CQ
+
+    b, n, o, g, a = 256, 2, 3, 4, 2
+    k = jax.random.split(jax.random.PRNGKey(0), 4)
+    gs, obs, act = jax.random.normal(k[0], (b, g)), jax.random.normal(k[1], (b, n, o)), jax.random.uniform(k[2], (b, n, a))
+    cost = (gs[:, 0] > 0).astype(jnp.float32)
+    critic, _ = CQ.networks((64, 64))
+    p = critic.init(k[3], gs[:1], obs[:1], act[:1])
+    tx = optax.adam(3e-3)
+    loss = lambda cp, tp, nd: CQ.td_loss(critic, cp, tp, gs, obs, act, cost, nd, gs, obs, act, 0.9)[0]
+    terminal = jnp.zeros(b)
+
+    @jax.jit
+    def fit(p):
+        def step(c, _):
+            p, o = c
+            g_ = jax.grad(loss)(p, p, terminal)
+            u, o = tx.update(g_, o, p)
+            return (optax.apply_updates(p, u), o), None
+        return jax.lax.scan(step, (p, tx.init(p)), None, 300)[0][0]
+
+    start = float(loss(p, p, terminal))
+    fitted = fit(p)
+    assert float(loss(fitted, fitted, terminal)) < 0.05 * start
+    q = critic.apply(fitted, gs, obs, act)[..., 0]
+    by_hand = jnp.mean(jnp.square(q - (cost[:, None] + 0.9 * q)))
+    assert float(loss(fitted, fitted, jnp.ones(b))) == pytest.approx(float(by_hand), rel=1e-5)
+
+
+def test_lagrangian_actor_objective_by_hand_and_its_direction():
+    """(L + lambda P) / (1 + lambda) by hand; with a cost critic that charges positive actions,
+    the penalty's gradient lowers the action, and lambda 0 leaves the family's loss alone."""
+    from tamarl_jax.algos import cost_q as CQ
+
+    assert float(CQ.lagrangian(jnp.float32(2.0), jnp.float32(5.0), jnp.float32(3.0))) == pytest.approx((2 + 15) / 4)
+    assert float(CQ.lagrangian(jnp.float32(2.0), jnp.float32(5.0), jnp.float32(0.0))) == 2.0
+    b, n, o, g, a = 8, 2, 3, 4, 1
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    gs, obs = jax.random.normal(k[0], (b, g)), jax.random.normal(k[1], (b, n, o))
+    critic, own = CQ.networks((16,))
+    p = critic.init(k[2], gs[:1], obs[:1], jnp.zeros((1, n, a)))
+    # a cost critic whose value is the sum of the joint action (the last layer reads the action
+    # inputs only; the per-agent input is [s, o_j, a_1 .. a_N])
+    w_in = np.zeros_like(p["params"]["MLP_0"]["Dense_0"]["kernel"])
+    w_in[g + o:, 0] = 1.0
+    p = jax.tree.map(jnp.asarray, {"params": {"MLP_0": {"Dense_0": {"kernel": w_in, "bias": np.zeros(16, np.float32)},
+                                                         "Dense_1": {"kernel": np.eye(16, 1, dtype=np.float32),
+                                                                     "bias": np.zeros(1, np.float32)}}}})
+    stored = jnp.full((b, n, a), 0.5)
+    pen = lambda act: CQ.penalty(own, p, gs, obs, stored, act)
+    assert float(pen(jnp.full((b, n, a), 0.5))) == pytest.approx(1.0, rel=1e-6)  # relu(0.5 + 0.5)
+    grad = jax.grad(pen)(jnp.full((b, n, a), 0.2))
+    assert np.all(np.asarray(grad) > 0)  # descending the penalty lowers every arm's action
+    mirror = jax.grad(lambda act: CQ.lagrangian(jnp.sum(act), pen(act), jnp.float32(0.0)))(jnp.full((b, n, a), 0.2))
+    np.testing.assert_allclose(np.asarray(mirror), 1.0)
+

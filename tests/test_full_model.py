@@ -84,11 +84,16 @@ def test_full_model_starts_from_the_clone_and_resumes_exactly(full_tiny, tmp_pat
     the one before. Training 2 updates and resuming to 4 ends in the state, metrics and evaluation of 4
     updates straight."""
     mcfg, rcfg = full_tiny
-    from tamarl_jax.algos import registry
+    from tamarl_jax.train import build
+    from tamarl_jax.train.programs import PROGRAMS
+    from tamarl_jax.train.runner import seed_keys
 
-    tr = registry.make_train(mcfg)
-    key = jax.random.PRNGKey(5)
-    ts = jax.jit(tr.init)(key)
+    # The run's own compiled init (the runner's cache, one device): compiled once for the test
+    # and the three runs below; seed 0's state.
+    b = PROGRAMS.built(mcfg)
+    keys = seed_keys(rcfg)
+    tr = b.trainer
+    ts = jax.tree.map(lambda x: x[0], b.init_on(b.shardings(keys, 1))(keys))
     demos = ts.demos  # the whole recording, kept for the DAPG term
     mean, _ = tr_policy(tr, ts.params, demos.obs)
     err = float(jnp.sum(demos.weight * jnp.mean(jnp.sum(jnp.square(jnp.tanh(mean) - demos.action), -1), -1))
@@ -107,10 +112,7 @@ def test_full_model_starts_from_the_clone_and_resumes_exactly(full_tiny, tmp_pat
     assert straight["warm_start"] == resumed["warm_start"]
     with open(tmp_path / "a" / "metrics.csv") as fa, open(tmp_path / "b" / "metrics.csv") as fb:
         assert fa.read() == fb.read()
-    from tamarl_jax.train import build
-    from tamarl_jax.train.runner import seed_keys
-
-    shape = jax.eval_shape(build(mcfg).init, seed_keys(rcfg))
+    shape = jax.eval_shape(build(mcfg).init, keys)
     sa = ckpt.restore(str(tmp_path / "a" / "checkpoints"), shape)[0]
     sb = ckpt.restore(str(tmp_path / "b" / "checkpoints"), shape)[0]
     assert_trees_equal(sa, sb)
@@ -132,6 +134,9 @@ def test_residual_policy_acts_on_the_reach_controller():
     np.testing.assert_allclose(tr.action_filter(zero, s), base, atol=1e-6)
     shift = jnp.full_like(base, 0.4)
     np.testing.assert_allclose(tr.action_filter(shift, s), np.clip(np.asarray(base) + 0.2, -1, 1), atol=1e-6)
+    # residual_scale's direction and size: a quarter of the scale, a quarter of the shift
+    quarter = on_policy._residual(dataclasses.replace(mcfg, residual_scale=0.125), tr.env)[0]
+    np.testing.assert_allclose(quarter(shift, s), np.clip(np.asarray(base) + 0.05, -1, 1), atol=1e-6)
     # the evaluation sends the same: one episode of a policy that always outputs 0 is reach's episode
     from tamarl_jax.envs import eval_layouts
 

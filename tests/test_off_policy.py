@@ -310,7 +310,11 @@ def test_each_algorithm_learns_the_point_mass_task_and_resumes_exactly(tmp_path,
 def test_off_policy_run_through_the_cli_trains_evaluates_and_writes_its_metrics(tmp_path):
     """`tamarl train --algo ta_maddpg` on a tiny arms config (the shared config file with an
     ``offpolicy:`` section): the driver trains, evaluates and writes its files with the
-    off-policy metrics."""
+    off-policy metrics. With a warning cost (SAC-Lagrangian; a WARNING threshold so low that
+    most steps cost 1, J_c mostly above the budget of 2): the state carries the cost critic, its target
+    and the multiplier, each update's multiplier is the dual step of the previous one on its
+    logged expected cost, max(0, lambda + lr (J_c - budget)), rising above the budget and falling
+    below, and the cost critic's loss is logged once learning starts."""
     import json
 
     from tamarl_jax.cli import main
@@ -324,13 +328,31 @@ def test_off_policy_run_through_the_cli_trains_evaluates_and_writes_its_metrics(
     data["offpolicy"] = {"num_envs": 2, "rollout_len": 4, "num_updates": 4, "grad_steps": 2, "batch_size": 8,
                          "buffer_size": 64, "risky_buffer_size": 16, "learning_starts": 8, "hidden": [16],
                          "critic_hidden": [16]}
+    data["env"]["topology"] = {"tp_warning": 0.001}
+    data["cost"] = {"kind": "warning", "budget": 2.0, "multiplier": "dual", "lr": 0.25, "init": 1.0}
+    data["offpolicy"]["learning_starts"] = 16  # learning starts in the second update
     data["run"].update(seeds=1, eval_every=0, gif=False)
     path = tmp_path / "cfg.yaml"
     path.write_text(yaml.safe_dump(data))
     out = tmp_path / "run"
-    assert main(["train", "--config", str(path), "--algo", "ta_maddpg", "--out", str(out), "--no-progress"]) == 0
+    assert main(["train", "--config", str(path), "--algo", "ta_masac", "--out", str(out), "--no-progress"]) == 0
     res = json.loads((out / "results.json").read_text())
-    assert res["config"]["algo"] == "ta_maddpg" and "offpolicy" in res["config"] and res["updates"] == 4
+    assert res["config"]["algo"] == "ta_masac" and "offpolicy" in res["config"] and res["updates"] == 4
     assert "completion_rate" in res["final_eval"]
-    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
-    assert {"critic_loss", "actor_loss", "replay_size", "risky_size", "risky_share"} <= set(header)
+    import csv
+
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert {"critic_loss", "actor_loss", "replay_size", "risky_size", "risky_share", "alpha"} <= set(rows[0])
+    col = lambda k: np.array([float(r[k]) for r in rows])
+    lam, jc, closs = col("lagrange_multiplier"), col("cost_episode"), col("cost_value_loss")
+    assert lam[0] == 1.0 and np.any(jc[:-1] > 2.0)
+    np.testing.assert_allclose(lam[1:], np.maximum(0.0, lam[:-1] + 0.25 * (jc[:-1] - 2.0)), rtol=1e-5)
+    # above the budget the multiplier rises, below it falls (measured J_c 3, 9, 12, 0)
+    np.testing.assert_array_equal(np.sign(np.diff(lam)), np.sign(jc[:-1] - 2.0))
+    assert np.isnan(closs[0]) and np.all(np.isfinite(closs[1:]))
+    from tamarl_jax.train import build, load_config
+    from tamarl_jax.train.runner import seed_keys
+
+    mcfg, rcfg = load_config(str(path), algo="ta_masac")
+    shape = jax.eval_shape(build(mcfg).init, seed_keys(rcfg))
+    assert set(shape.target) == {"actor", "critic", "cost_critic"} and shape.cost.value.shape == (1,)

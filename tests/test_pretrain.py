@@ -129,12 +129,14 @@ def test_safety_learning_fields_are_validated(fields, name):
 
 
 def test_sections_belong_to_the_on_policy_family():
-    """pretrain: and cost: load into the on-policy config and are refused for an off-policy
-    algorithm (not silently ignored); an unknown field names its section."""
+    """pretrain: and cost: load into the on-policy config; pretrain: is refused for an
+    off-policy algorithm (not silently ignored), whose config takes cost: (SAC-Lagrangian); an
+    unknown field names its section."""
     from tamarl_jax.train.config import from_dict
 
     mcfg, _ = from_dict({"algo": "ta_mappo", "pretrain": {"demonstrator": "reach"}, "cost": {"kind": "warning"}})
     assert mcfg.pretrain.demonstrator == "reach" and mcfg.cost.kind == "warning"
+    assert from_dict({"algo": "ta_masac", "cost": {"kind": "entangle", "budget": 0.1}})[0].cost.budget == 0.1
     with pytest.raises(ConfigError, match="pretrain: is not a setting of algo 'maddpg'"):
         from_dict({"algo": "maddpg", "pretrain": {"demonstrator": "reach"}})
     with pytest.raises(ConfigError, match="cost.*budgt.*did you mean.*budget"):
@@ -178,3 +180,79 @@ def test_cloning_targets_stay_inside_the_action_box():
     a, share = PT.bounded_targets(jnp.asarray([1.0, -1.0, 0.5, -0.995]))
     np.testing.assert_allclose(a, [0.99, -0.99, 0.5, -0.99])
     assert float(share) == 0.75
+
+
+def test_dagger_rounds_lower_the_error_on_the_clones_own_states():
+    """rounds' direction (DAgger): a constructed recorder whose demonstrator visits one region of
+    observations and whose clone visits another, labelled by the same known demonstrator. One
+    round clones the first region only, so the clone's error on its own region stays large; a
+    second round records that region, and the error there falls to a fraction. The buffer holds
+    rounds * (rows of one round) weighted rows either way."""
+    import dataclasses
+
+    from tamarl_jax.algos.on_policy import MAPPOConfig, _warm_start
+
+    base = _demos(b=256)
+    shifted = base.replace(obs=base.obs + 3.0)  # the clone's region: far from the demonstrator's
+    w = jax.random.normal(jax.random.PRNGKey(7), (6, 3)) * 0.5
+    label = lambda obs: PT.bounded_targets(jnp.tanh(jnp.sin(obs) @ w))[0]
+    region = lambda by_clone: shifted.obs if by_clone else base.obs
+
+    def record(key, params, by_clone):
+        obs = jnp.where(by_clone, shifted.obs, base.obs)
+        return base.replace(obs=obs, action=label(obs)), {"episodes": 4, "completion": 0.5, "nonfinite_rewards": 0,
+                                                           "reset_pool_reused": 0, "targets_at_bound": 0}
+
+    actor, p = _actor()
+    err = {}
+    for rounds in (1, 2):
+        pc = PT.PretrainConfig(demonstrator="reach", envs=4, decisions=64, rounds=rounds, epochs=40,
+                               minibatch_size=64, lr=3e-3, critic=False)
+        cfg = dataclasses.replace(MAPPOConfig(obs_norm=False), pretrain=pc)
+        params, _, buf, _ = jax.jit(lambda prm: _warm_start(cfg, record, actor.apply, None, {"actor": prm},
+                                                            ValueNorm.init(), jax.random.PRNGKey(8)))(p)
+        assert buf.weight.shape[0] == rounds * 256 and float(jnp.sum(buf.weight)) == rounds * 256
+        err[rounds] = float(PT.bc_error(actor.apply, params["actor"], region(True), label(region(True))))
+    assert err[2] < 0.3 * err[1], err
+
+
+def test_intervention_coef_pulls_the_mean_to_the_executed_action():
+    """intervention_coef's direction: the advantages reward the action opposite to the executed
+    one and penalise the executed one, so the surrogate pulls the mean away from a_exec and the regulariser pulls it back.
+    After one update the regulariser's value falls as the coefficient grows (0, 1, 10); with 0
+    it rises above its start."""
+    import dataclasses
+
+    import optax
+
+    from tamarl_jax.algos.mappo import ppo_loss, ppo_update
+    from tamarl_jax.algos.on_policy import Batch, MAPPOConfig
+
+    b = 128
+    cfg0 = MAPPOConfig(hidden=(16,), epochs=4, minibatch_size=32, lr=3e-3, ent_coef=0.0,
+                       safety=SafetyConfig(mode="active", constraint="none"))
+    actor, critic = nets.Actor(2, hidden=cfg0.hidden), nets.Critic(hidden=cfg0.hidden)
+    key = jax.random.PRNGKey(11)
+    obs = jax.random.normal(key, (b, 3))
+    gs = jax.random.normal(jax.random.fold_in(key, 1), (b, 4))
+    params = {"actor": actor.init(key, obs[:1]), "critic": critic.init(key, gs[:1], obs[:1])}
+    mean, log_std = actor.apply(params["actor"], obs)
+    # stored actions -0.5 (advantage +1) and +0.5 (advantage -1), the executed action +0.5
+    sign = jnp.where(jnp.arange(b) % 2 == 0, 1.0, -1.0)
+    u = jnp.broadcast_to(jnp.arctanh(-0.5 * sign)[:, None], (b, 2))
+    batch = Batch(obs=obs, global_state=gs, u=u, log_prob=nets.squashed_log_prob(mean, log_std, u),
+                  value_raw=critic.apply(params["critic"], gs, obs), advantage=sign, target=jnp.zeros(b),
+                  status=jnp.zeros(b, jnp.int32), next_status=jnp.zeros(b, jnp.int32),
+                  a_exec=jnp.full((b, 2), 0.5), moved=jnp.ones(b))
+    reg = lambda prm: float(intervention_regulariser(actor.apply(prm["actor"], obs)[0], batch.a_exec, batch.moved))
+    start, after = reg(params), {}
+    for coef in (0.0, 1.0, 10.0):
+        cfg = dataclasses.replace(cfg0, intervention_coef=coef)
+        tx = optax.adam(cfg.lr)
+        new, _, info = ppo_update(cfg, actor, critic, tx, params, tx.init(params), ValueNorm.init(), batch,
+                                  jax.random.PRNGKey(12))
+        after[coef] = reg(new)
+        if coef > 0:
+            assert float(ppo_loss(params, cfg, actor, critic, ValueNorm.init(), batch)[1]["intervention_loss"]) \
+                == pytest.approx(start, rel=1e-5)
+    assert after[0.0] > start and after[1.0] < after[0.0] and after[10.0] < after[1.0], (start, after)

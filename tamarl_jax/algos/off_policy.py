@@ -34,6 +34,13 @@ is WARNING or ENTANGLED (or TP(s_t) >= ``risky_tp`` when set); risky transitions
 buffer of ``risky_buffer_size`` rows, and each batch takes round(alpha_mix B) transitions from
 the normal pool and the rest from the risky one while both hold data (``replay.sample_mixed``).
 Each switch is a separate field, for ablations.
+
+Constraint (a ``cost:`` section, ``algos.cost`` and ``algos.cost_q``): every family can learn
+under an entanglement cost with a budget, as SAC-Lagrangian / DDPG-Lagrangian. The stored
+transition then carries its team cost c (``cost.step_costs`` of the statuses of s_t and
+s_t+1), a centralised cost critic Q_c learns it by TD beside the family's critic, the actor
+minimises (L_actor + lambda Q_c) / (1 + lambda), and the multiplier takes one step per update
+on the rollout's expected cost of an episode, as in the on-policy family.
 """
 
 from __future__ import annotations
@@ -46,6 +53,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from tamarl_jax.algos import cost as C
+from tamarl_jax.algos import cost_q as CQ
 from tamarl_jax.algos.actor_critic import Losses, Sample, policy_sample, polyak, with_own_action
 from tamarl_jax.algos.core import (
     STATS_KEY,
@@ -60,7 +69,7 @@ from tamarl_jax.algos.core import (
 )
 from tamarl_jax.algos.replay import Replay, sample_mixed
 from tamarl_jax.algos.rollout import EnvBatch, reduce_records, step_record
-from tamarl_jax.checks import is_int, is_num, is_widths
+from tamarl_jax.checks import ConfigError, is_int, is_num, is_widths
 from tamarl_jax.envs import api
 from tamarl_jax.topology import WARNING
 
@@ -74,6 +83,9 @@ TA_SWITCHES = TOPOLOGY_SWITCHES + ("dual_pool",)
 # risky transitions collected in the update, grad_steps the gradient steps taken so far
 METRIC_KEYS = ("critic_loss", "actor_loss", "q_mean", "alpha", "policy_entropy", "replay_size", "risky_size",
                "risky_share", "risky_transitions", "grad_steps")
+# with a cost: the rollout's expected cost of an episode, the multiplier the update used and the
+# cost critic's TD loss (averaged over the gradient steps; NaN before learning starts)
+COST_METRIC_KEYS = ("cost_episode", "lagrange_multiplier", "cost_value_loss")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,7 +108,9 @@ class OffPolicyConfig(CommonConfig):
     entropy per arm [nats] (None: -A). n_quantiles / huber_kappa: QDDPG's quantiles and Huber
     threshold. attention_heads / attention_embed: MAAC's critic. mixing_embed: FACMAC's mixer
     width. reward_scale: factor on the stored rewards. scheduler: must be the greedy rule (the
-    learned scheduler trains with the on-policy update only).
+    learned scheduler trains with the on-policy update only). cost: the constraint (a YAML
+    ``cost:`` section, ``algos.cost``; its critic_lr is the cost critic's Adam rate and its gamma
+    the cost's discount per control step).
     """
 
     SECTION: ClassVar[str] = "offpolicy"
@@ -128,6 +142,7 @@ class OffPolicyConfig(CommonConfig):
     attention_embed: int = 128
     mixing_embed: int = 32
     reward_scale: float = 1.0
+    cost: C.CostConfig = C.CostConfig()
 
     @property
     def env_steps_per_update(self) -> int:
@@ -156,6 +171,7 @@ class OffPolicyConfig(CommonConfig):
         need(is_widths(self.critic_hidden), "critic_hidden", "a non-empty list of positive integers")
         need(self.attention_embed % self.attention_heads == 0, "attention_embed",
              f"a multiple of attention_heads = {self.attention_heads}")
+        need(isinstance(self.cost, C.CostConfig), "cost", "a CostConfig")
         need(not self.scheduler.learned, "scheduler",
              "the greedy rule (the learned scheduler trains with the on-policy algorithms only)")
         return self
@@ -166,7 +182,9 @@ class OffPolicyState:
     """Everything an off-policy run carries between updates (one seed; vmapped for several):
     params {"actor", "critic", ["log_alpha"], ["obs_norm"]}, target {"actor", "critic"},
     opt_state per trained part, replay (a ``Replay``, or (normal, risky) with the dual pool),
-    env_state, key, update, env_steps (per seed), grad_steps (gradient steps taken)."""
+    env_state, key, update, env_steps (per seed), grad_steps (gradient steps taken), cost (the
+    Lagrange multiplier, ``cost.Multiplier``; None without a cost; its critic is
+    ``params["cost_critic"]`` with a target of the same key)."""
 
     params: dict
     target: dict
@@ -177,6 +195,7 @@ class OffPolicyState:
     update: jax.Array
     env_steps: jax.Array
     grad_steps: jax.Array
+    cost: Any = None
 
 
 def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
@@ -199,6 +218,11 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
     tx_critic = _optimizer(cfg.critic_lr, cfg.max_grad_norm)
     tx_alpha = optax.adam(cfg.alpha_lr)
     target_entropy = -float(a_size) if cfg.target_entropy is None else float(cfg.target_entropy)
+    cost_on = cfg.cost.enabled
+    if cost_on and topo_cfg is None:
+        raise ConfigError("cost.kind must be 'none' for an environment without topology")
+    cost_critic, cost_own = CQ.networks(cfg.critic_hidden)
+    tx_cost = _optimizer(cfg.cost.critic_lr, cfg.max_grad_norm)
 
     norm = normalise_inputs
 
@@ -221,7 +245,8 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
         return {"obs": one(es.obs), "global_state": one(api.global_state(es)),
                 "action": jnp.zeros((n, a_size), jnp.float32), "reward": jnp.zeros((n,), jnp.float32),
                 "next_obs": one(es.obs), "next_global_state": one(api.global_state(es)),
-                "discount": jnp.zeros((), jnp.float32), "status": jnp.zeros((), jnp.int32)}
+                "discount": jnp.zeros((), jnp.float32), "status": jnp.zeros((), jnp.int32),
+                **({"cost": jnp.zeros((), jnp.float32)} if cost_on else {})}
 
     def init(key: jax.Array) -> OffPolicyState:
         k_a, k_c, k_env, key = jax.random.split(key, 4)
@@ -234,7 +259,13 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
         if L.stochastic:
             params["log_alpha"] = jnp.log(jnp.float32(cfg.init_alpha))
             opt["log_alpha"] = tx_alpha.init(params["log_alpha"])
-        target = {"actor": params["actor"], "critic": params["critic"]}
+        multiplier = None
+        if cost_on:
+            params[CQ.COST_KEY] = cost_critic.init(jax.random.fold_in(k_c, 1), gs1, obs1,
+                                                   jnp.zeros((1, n, a_size), jnp.float32))
+            opt[CQ.COST_KEY] = tx_cost.init(params[CQ.COST_KEY])
+            multiplier = C.Multiplier.init(cfg.cost)
+        target = {k: params[k] for k in ("actor", "critic", CQ.COST_KEY) if k in params}
         if cfg.obs_norm:
             params[STATS_KEY] = input_norm_init(env, cfg.obs_norm_std_min, es.obs, api.global_state(es))
         row = example_row(es)
@@ -243,7 +274,7 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
             replay = (replay, Replay.init(row, cfg.risky_buffer_size))
         z = jnp.zeros((), jnp.int32)
         return OffPolicyState(params=params, target=target, opt_state=opt, replay=replay, env_state=es, key=key,
-                              update=z, env_steps=z, grad_steps=z)
+                              update=z, env_steps=z, grad_steps=z, cost=multiplier)
 
     def risky(status, next_status, tp):
         r = (status >= WARNING) | (next_status >= WARNING)
@@ -269,6 +300,8 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
         rows = {"obs": s.obs, "global_state": gs, "action": act, "reward": cfg.reward_scale * reward,
                 "next_obs": final_obs, "next_global_state": final_gs, "discount": disc,
                 "status": status.astype(jnp.int32)}
+        if cost_on:
+            rows["cost"] = C.step_costs(status, next_status, cfg.cost.kind)
         # a transition whose next state is not finite is not stored (counted in nonfinite_steps)
         keep = ~bad
         is_risky = risky(status, next_status, tp)
@@ -279,6 +312,8 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
             replay = replay.add(rows, keep)
         ep = step_record(s2, reward, bad, sinfo)
         ep["risky_transitions"] = jnp.sum(is_risky.astype(jnp.float32))
+        if cost_on:
+            ep["step_cost"] = jnp.where(keep, rows["cost"], jnp.nan)
         return (params, replay, s2, key, pool, pool_index, steps + cfg.num_envs), (ep, gs, s.obs)
 
     def collect(ts: OffPolicyState):
@@ -292,7 +327,7 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
         return replay, ep, es, key, pool_index, gs, obs
 
     def draw(params, replay, key):
-        """(Sample of batch_size, number of rows from the risky pool)."""
+        """(Sample of batch_size, number of rows from the risky pool, the rows' costs or None)."""
         if cfg.dual_pool:
             rows, n_risky = sample_mixed(replay[0], replay[1], key, cfg.batch_size, cfg.alpha_mix)
         else:
@@ -300,22 +335,51 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
         obs, gs = norm(params, rows["obs"], rows["global_state"])
         nobs, ngs = norm(params, rows["next_obs"], rows["next_global_state"])
         return Sample(obs=obs, global_state=gs, action=rows["action"], reward=rows["reward"], next_obs=nobs,
-                      next_global_state=ngs, discount=rows["discount"]), n_risky
+                      next_global_state=ngs, discount=rows["discount"]), n_risky, rows.get("cost")
 
-    def grad_step(replay, carry, key):
+    def cost_step(params, target, opt, b, cost, key):
+        """The cost critic's TD step (the target actor's next action) -> (params, opt, loss)."""
+        a2, _ = policy_sample(L.actor, L.stochastic, target["actor"], b.next_obs, key)
+        loss = lambda cp: CQ.td_loss(cost_critic, cp, target[CQ.COST_KEY], b.global_state, b.obs, b.action, cost,
+                                     (b.discount > 0).astype(jnp.float32), b.next_global_state, b.next_obs, a2,
+                                     cfg.cost.gamma)[0]
+        c_loss, g = jax.value_and_grad(loss)(params[CQ.COST_KEY])
+        upd, o = tx_cost.update(g, opt[CQ.COST_KEY], params[CQ.COST_KEY])
+        return {**params, CQ.COST_KEY: optax.apply_updates(params[CQ.COST_KEY], upd)}, {**opt, CQ.COST_KEY: o}, c_loss
+
+    def actor_objective(lam):
+        """The family's actor loss, or its Lagrangian with the cost critic's penalty."""
+        if not cost_on:
+            return L.actor_loss
+
+        def loss(ap, params, b, key):
+            k_own, k_pen = jax.random.split(key)
+            a_loss, a_info = L.actor_loss(ap, params, b, k_own)
+            own, _ = policy_sample(L.actor, L.stochastic, ap, b.obs, k_pen)
+            pen = CQ.penalty(cost_own, params[CQ.COST_KEY], b.global_state, b.obs, b.action, own)
+            return CQ.lagrangian(a_loss, pen, lam), a_info
+
+        return loss
+
+    def grad_step(replay, lam, carry, key):
         params, target, opt = carry
         k_s, k_c, k_a = jax.random.split(key, 3)
-        sample, n_risky = draw(params, replay, k_s)
+        sample, n_risky, cost = draw(params, replay, k_s)
         (c_loss, c_info), g = jax.value_and_grad(L.critic_loss, has_aux=True)(params["critic"], params, target,
                                                                              sample, k_c)
         upd, opt_c = tx_critic.update(g, opt["critic"], params["critic"])
         params = {**params, "critic": optax.apply_updates(params["critic"], upd)}
-        (a_loss, a_info), g = jax.value_and_grad(L.actor_loss, has_aux=True)(params["actor"], params, sample, k_a)
+        extra = {}
+        if cost_on:
+            params, opt, extra["cost_value_loss"] = cost_step(params, target, opt, sample, cost,
+                                                              jax.random.fold_in(k_c, 1))
+        (a_loss, a_info), g = jax.value_and_grad(actor_objective(lam), has_aux=True)(params["actor"], params, sample,
+                                                                                     k_a)
         upd, opt_a = tx_actor.update(g, opt["actor"], params["actor"])
         params = {**params, "actor": optax.apply_updates(params["actor"], upd)}
         opt = {**opt, "critic": opt_c, "actor": opt_a}
         info = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": c_info["q_mean"],
-                "risky_share": n_risky / cfg.batch_size}
+                "risky_share": n_risky / cfg.batch_size, **extra}
         if L.stochastic:
             logp = jax.lax.stop_gradient(a_info["log_prob"])
             alpha_loss = lambda la: -la * (logp + target_entropy)
@@ -324,16 +388,15 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
             params = {**params, "log_alpha": optax.apply_updates(params["log_alpha"], upd)}
             opt = {**opt, "log_alpha": opt_t}
             info.update(alpha=jnp.exp(params["log_alpha"]), policy_entropy=-logp)
-        target = {"actor": polyak(target["actor"], params["actor"], cfg.tau),
-                  "critic": polyak(target["critic"], params["critic"], cfg.tau)}
+        target = {k: polyak(t, params[k], cfg.tau) for k, t in target.items()}
         return (params, target, opt), info
 
-    def learn(params, target, opt, replay, key, ready):
+    def learn(params, target, opt, replay, lam, key, ready):
         """``grad_steps`` gradient steps where ``ready`` (learning has started), else no change
-        (metrics NaN)."""
+        (metrics NaN); ``lam`` the Lagrange multiplier (with a cost)."""
         def run(_):
             # the buffer is a constant of the scan (not carried, so never copied per step)
-            (p, t, o), info = jax.lax.scan(lambda c, k: grad_step(replay, c, k), (params, target, opt),
+            (p, t, o), info = jax.lax.scan(lambda c, k: grad_step(replay, lam, c, k), (params, target, opt),
                                            jax.random.split(key, cfg.grad_steps))
             return p, t, o, jax.tree.map(jnp.mean, info)
 
@@ -348,10 +411,18 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
         steps = ts.env_steps + cfg.rollout_len * cfg.num_envs
         key, k = jax.random.split(key)
         ready = steps >= cfg.learning_starts
-        params, target, opt, info = learn(ts.params, ts.target, ts.opt_state, replay, k, ready)
+        lam = ts.cost.value if cost_on else None
+        params, target, opt, info = learn(ts.params, ts.target, ts.opt_state, replay, lam, k, ready)
         if cfg.obs_norm:
             params = input_norm_update(params, obs, gs)
         risky_steps = jnp.sum(ep.pop("risky_transitions"))
+        multiplier = ts.cost
+        if cost_on:
+            # J_c of the rollout's stored transitions (a non-finite one is neither stored nor counted)
+            costs = ep.pop("step_cost")
+            j_c = jnp.nanmean(costs) * env.max_episode_steps
+            multiplier = C.update_multiplier(cfg.cost, ts.cost, j_c)
+            info = {**info, "cost_episode": j_c, "lagrange_multiplier": ts.cost.value}
         metrics = reduce_records(ep, cfg.reset_pool, pool_index)
         pools = replay if cfg.dual_pool else (replay, None)
         grad = ts.grad_steps + jnp.where(ready, cfg.grad_steps, 0)
@@ -360,7 +431,7 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
                        risky_size=pools[1].size if cfg.dual_pool else jnp.zeros((), jnp.int32),
                        risky_transitions=risky_steps)
         ts = ts.replace(params=params, target=target, opt_state=opt, replay=replay, env_state=es, key=key,
-                        update=ts.update + 1, env_steps=steps, grad_steps=grad)
+                        update=ts.update + 1, env_steps=steps, grad_steps=grad, cost=multiplier)
         return ts, metrics
 
     def train_chunk(ts: OffPolicyState, n_updates: int):

@@ -80,7 +80,8 @@ for _family in (maddpg, masac, qddpg, maac, facmac):
     _name = _family.__name__.rsplit(".", 1)[-1]
     for _prefix, _on in (("", False), ("ta_", True)):
         _ROWS.append(Algorithm(_prefix + _name, off_policy.OffPolicyConfig, _off_policy(_family.make),
-                               _ta(_on, ("dual_pool",)), off_policy.METRIC_KEYS, replay=True))
+                               _ta(_on, ("dual_pool",)), off_policy.METRIC_KEYS + off_policy.COST_METRIC_KEYS,
+                               replay=True))
 
 TABLE: dict[str, Algorithm] = {row.name: row for row in _ROWS}
 
