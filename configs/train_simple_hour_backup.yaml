@@ -1,7 +1,7 @@
-# One-hour TA-MAPPO run on the simple scenario behind the safety layer's backup stage, for a
-# 2-core CPU: the hour config (train_simple_hour.yaml: 3 seeds, 4 epochs, the learning rate
-# annealed linearly to 0 over 1,400 updates, a 57.5-minute budget) with the backup stage active
-# in training and evaluation.
+# One-hour TA-MAPPO run from scratch on the simple scenario behind the safety layer's backup
+# stage, for a 2-core CPU: the from-scratch hour config (train_simple_hour_scratch.yaml: 3 seeds,
+# 4 epochs, the learning rate annealed linearly to 0 over 1,400 updates, a 57.5-minute budget)
+# with the backup stage active in training and evaluation.
 # ent_coef 0: without the hour config's entropy bonus, so that the backup stage's effect is not
 # mixed with the bonus's.
 algo: ta_mappo

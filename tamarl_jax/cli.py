@@ -55,7 +55,8 @@ def parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train several seeds under vmap, checkpointing between chunks")
     t.add_argument("--config", default="simple",
                    help="training YAML path, or the name of a shipped config in configs/: simple (default), "
-                        "simple_hour, simple_hour_backup, simple_full, simple_gpu, medium_gpu, medium_full_gpu, complex_gpu, tiny")
+                        "simple_hour, simple_hour_scratch, simple_hour_backup, simple_full, simple_gpu, medium_gpu, "
+                        "medium_full_gpu, complex, complex_gpu, tiny")
     t.add_argument("--algo", metavar="NAME",
                    help="override the config's algo: a name of the algorithm table (tamarl_jax/algos/registry.py: "
                         "mappo, ta_mappo, happo, hatrpo and the off-policy families with their ta_ variants); an "

@@ -227,13 +227,17 @@ def test_shipped_configs_are_found_by_name_from_any_directory(tmp_path, monkeypa
 
     monkeypatch.chdir(tmp_path)
     names = config_names()
-    assert {"simple", "tiny", "simple_hour", "simple_hour_backup"} <= set(names)
-    # the backup-stage hour config is the hour config with its safety layer changed and without
-    # the entropy bonus (the config its figures were measured with)
-    hour, backup = load_config("simple_hour"), load_config("simple_hour_backup")
+    assert {"simple", "tiny", "simple_hour", "simple_hour_scratch", "simple_hour_backup"} <= set(names)
+    # the backup-stage hour config is the from-scratch hour config with its safety layer changed
+    # and without the entropy bonus (the config its figures were measured with)
+    scratch, backup = load_config("simple_hour_scratch"), load_config("simple_hour_backup")
     assert backup[0].safety.mode == "active" and backup[0].safety.backup_tau == 0.45
-    assert hour[0].ent_coef == 0.01 and backup[0].ent_coef == 0.0
-    assert (dataclasses.replace(backup[0], safety=hour[0].safety, ent_coef=hour[0].ent_coef), backup[1]) == hour
+    assert scratch[0].ent_coef == 0.01 and backup[0].ent_coef == 0.0
+    assert (dataclasses.replace(backup[0], safety=scratch[0].safety, ent_coef=scratch[0].ent_coef), backup[1]) == scratch
+    # the hour config is the main job's residual policy behind its stage, longer, with 5 seeds
+    hour, main = load_config("simple_hour"), load_config("simple")
+    assert hour[0].residual == main[0].residual == "reach" and hour[0].safety == main[0].safety
+    assert hour[1].seeds == 5 and hour[0].lr_schedule == "linear"
     from tamarl_jax.envs.config import CONFIG_DIR
 
     for form in ("simple", "train_simple", "train_simple.yaml", "configs/train_simple.yaml"):
