@@ -38,7 +38,8 @@ MULTIPLIERS = ("dual", "pid")
 
 @dataclasses.dataclass(frozen=True)
 class CostConfig:
-    """The constraint of a run (a YAML ``cost:`` section; on-policy family).
+    """The constraint of a run (a YAML ``cost:`` section; both families: ``algos.cost_q`` is the
+    off-policy one's critic and actor objective).
 
     kind: the cost per control step ("none": no constraint, "entangle" or "warning", see the
     module docstring). budget: d, the allowed expected cost per episode (events or steps per
