@@ -37,6 +37,9 @@ def test_episode_cost_scales_the_mean_per_control_step():
     of 2 control steps each is 0.25 per step, 25 per episode of 100 steps."""
     costs = jnp.asarray([[1.0], [0.0], [1.0], [0.0]])
     assert float(C.episode_cost(costs, 2, 100)) == pytest.approx(25.0)
+    # a transition that was not stored (NaN) is left out of the mean
+    with_gap = jnp.concatenate([costs, jnp.full((1,) + costs.shape[1:], jnp.nan)])
+    assert float(C.episode_cost(with_gap, 2, 100)) == pytest.approx(25.0)
 
 
 @pytest.mark.parametrize("multiplier", ["dual", "pid"])
@@ -168,7 +171,7 @@ def test_off_policy_cost_critic_regresses_a_constructed_cost():
     critic, _ = CQ.networks((64, 64))
     p = critic.init(k[3], gs[:1], obs[:1], act[:1])
     tx = optax.adam(3e-3)
-    loss = lambda cp, tp, nd: CQ.td_loss(critic, cp, tp, gs, obs, act, cost, nd, gs, obs, act, 0.9)[0]
+    loss = lambda cp, tp, nd: CQ.td_loss(critic, cp, tp, gs, obs, act, cost, nd, gs, obs, act, 0.9)
     terminal = jnp.zeros(b)
 
     @jax.jit

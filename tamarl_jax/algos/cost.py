@@ -112,8 +112,9 @@ def held_costs(status_start: jax.Array, statuses: jax.Array, live: jax.Array, ki
 
 def episode_cost(costs: jax.Array, steps_per_transition: int, episode_steps: int) -> jax.Array:
     """J_c, the expected cost of an episode, from the rollout's transition costs (T, E): their
-    mean per control step times the control steps of an episode."""
-    return jnp.mean(costs) / steps_per_transition * episode_steps
+    mean per control step times the control steps of an episode. NaN entries (transitions
+    that were not stored) are left out; all NaN gives NaN."""
+    return jnp.nanmean(costs) / steps_per_transition * episode_steps
 
 
 def update_multiplier(cfg: CostConfig, m: Multiplier, j_c: jax.Array) -> Multiplier:

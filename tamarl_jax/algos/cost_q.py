@@ -35,12 +35,12 @@ def networks(hidden) -> tuple:
 
 def td_loss(critic, cp, target_cp, global_state, obs, action, cost, not_done, next_gs, next_obs, next_action,
             gamma: float):
-    """(mean squared TD error of Q_c against c + gamma (1 - terminal) Q_c'(s', a'), the mean Q_c):
-    cost (B,) the team cost of each transition, not_done (B,) 0 at a terminal transition."""
+    """Mean squared TD error of Q_c against c + gamma (1 - terminal) Q_c'(s', a'): cost (B,) the
+    team cost of each transition, not_done (B,) 0 at a terminal transition."""
     q = lambda p, s, o, a: critic.apply(p, s, o, a)[..., 0]  # (B, N)
     y = cost[:, None] + gamma * not_done[:, None] * q(target_cp, next_gs, next_obs, next_action)
     qv = q(cp, global_state, obs, action)
-    return jnp.mean(jnp.square(qv - jax.lax.stop_gradient(y))), jnp.mean(qv)
+    return jnp.mean(jnp.square(qv - jax.lax.stop_gradient(y)))
 
 
 def penalty(critic_own, cp, global_state, obs, stored_action, own_action) -> jax.Array:

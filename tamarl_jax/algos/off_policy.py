@@ -342,7 +342,7 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
         a2, _ = policy_sample(L.actor, L.stochastic, target["actor"], b.next_obs, key)
         loss = lambda cp: CQ.td_loss(cost_critic, cp, target[CQ.COST_KEY], b.global_state, b.obs, b.action, cost,
                                      (b.discount > 0).astype(jnp.float32), b.next_global_state, b.next_obs, a2,
-                                     cfg.cost.gamma)[0]
+                                     cfg.cost.gamma)
         c_loss, g = jax.value_and_grad(loss)(params[CQ.COST_KEY])
         upd, o = tx_cost.update(g, opt[CQ.COST_KEY], params[CQ.COST_KEY])
         return {**params, CQ.COST_KEY: optax.apply_updates(params[CQ.COST_KEY], upd)}, {**opt, CQ.COST_KEY: o}, c_loss
@@ -420,7 +420,7 @@ def make_train(config: OffPolicyConfig, family: Callable, env=None) -> Trainer:
         if cost_on:
             # J_c of the rollout's stored transitions (a non-finite one is neither stored nor counted)
             costs = ep.pop("step_cost")
-            j_c = jnp.nanmean(costs) * env.max_episode_steps
+            j_c = C.episode_cost(costs, 1, env.max_episode_steps)
             multiplier = C.update_multiplier(cfg.cost, ts.cost, j_c)
             info = {**info, "cost_episode": j_c, "lagrange_multiplier": ts.cost.value}
         metrics = reduce_records(ep, cfg.reset_pool, pool_index)
